@@ -110,12 +110,39 @@ def fleet_coordinator_service(service: Any, node: CoordinatorNode) -> Any:
     return service
 
 
+# A beat's gRPC deadline never drops below this much wall time, however fast the clock runs.
+MIN_DEADLINE_WALL_S = 0.05
+
+
+def wall_timeout_s(timeout_s: float, clock: Clock | None) -> float:
+    """A timeout in ``clock`` seconds as the wall seconds a gRPC deadline takes.
+
+    gRPC deadlines run on real time; the heartbeat rule runs on the fleet clock, which an
+    emulation speeds up ``speedup`` times (``SystemClock(speedup=K)``).
+
+    >>> from missions.clock import SystemClock
+    >>> wall_timeout_s(5.0, SystemClock(speedup=10.0))
+    0.5
+    """
+    speedup = float(getattr(clock, "speedup", 1.0) or 1.0)
+    return max(timeout_s / speedup, MIN_DEADLINE_WALL_S)
+
+
 class GrpcHeartbeatTransport:
-    """Beats over gRPC to ``cd_targets`` / ``sd_targets`` (id -> ``host:port``)."""
+    """Beats over gRPC to ``cd_targets`` / ``sd_targets`` (id -> ``host:port``).
+
+    The ``timeout_s`` of each send is in seconds of ``clock`` (the heartbeat rule's time);
+    it becomes a gRPC deadline in wall seconds (:func:`wall_timeout_s`). Without the
+    conversion a sped-up fleet waited ``speedup`` times too long on a silent peer: a beat
+    stalled by a network cut was still in flight when the cut healed, got its late answer,
+    and the cut CD was never declared lost.
+    """
 
     def __init__(self, *, cd_targets: Mapping[str, str] | None = None,
-                 sd_targets: Mapping[str, str] | None = None, tls: FleetTLS | None = None) -> None:
+                 sd_targets: Mapping[str, str] | None = None, tls: FleetTLS | None = None,
+                 clock: Clock | None = None) -> None:
         self.tls = tls
+        self.clock = clock
         self.cd_targets = dict(cd_targets or {})
         self.sd_targets = dict(sd_targets or {})
         self._channels: dict[str, grpc.Channel] = {}
@@ -139,7 +166,8 @@ class GrpcHeartbeatTransport:
         if stub is None:
             stub = self._cd_stubs[peer_id] = pbg.CoordinatorStub(self._channel(target))  # type: ignore[no-untyped-call]
         try:
-            msg = stub.Heartbeat(beat_to_pb(beat, seq=next(self._seq)), timeout=timeout_s)
+            msg = stub.Heartbeat(beat_to_pb(beat, seq=next(self._seq)),
+                                 timeout=wall_timeout_s(timeout_s, self.clock))
         except grpc.RpcError as exc:
             raise PeerUnreachable(peer_id, f"{exc.code().name}") from exc
         return reply_from_pb(msg)
@@ -157,7 +185,8 @@ class GrpcHeartbeatTransport:
             stub = self._cd_stubs.get(p)
             if stub is None:
                 stub = self._cd_stubs[p] = pbg.CoordinatorStub(self._channel(target))  # type: ignore[no-untyped-call]
-            futures[p] = stub.Heartbeat.future(beat_to_pb(beat, seq=next(self._seq)), timeout=timeout_s)
+            futures[p] = stub.Heartbeat.future(beat_to_pb(beat, seq=next(self._seq)),
+                                               timeout=wall_timeout_s(timeout_s, self.clock))
         for p, fut in futures.items():
             try:
                 out[p] = reply_from_pb(fut.result())
@@ -174,7 +203,8 @@ class GrpcHeartbeatTransport:
             stub = self._sd_stubs[sd_id] = pbg.ServiceDroneStub(self._channel(target))  # type: ignore[no-untyped-call]
         try:
             msg = stub.Heartbeat(pb.SdHeartbeatRequest(sender_id=beat.sender_id, seq=next(self._seq),
-                                                       t_wall_s=beat.t_wall_s), timeout=timeout_s)
+                                                       t_wall_s=beat.t_wall_s),
+                                 timeout=wall_timeout_s(timeout_s, self.clock))
         except grpc.RpcError as exc:
             raise PeerUnreachable(sd_id, f"{exc.code().name}") from exc
         pos = (msg.position.lat_deg, msg.position.lon_deg) if msg.HasField("position") else None
@@ -219,7 +249,8 @@ class HeartbeatRunner:
     """Ticks a :class:`CoordinatorNode` every interval on ``clock``, in a thread.
 
     After each tick it runs the SD monitor (with the SDs :func:`assign_sds` gives this
-    CD in the current view, via ``sd_ids``) and, on the client, the recovery sweep.
+    CD in the current view, via ``sd_ids``; only while :meth:`CoordinatorNode.in_contact`)
+    and, on the client, the recovery sweep.
     """
 
     def __init__(self, *, node: CoordinatorNode, clock: Clock, recovery: RecoveryService | None = None,
@@ -238,6 +269,11 @@ class HeartbeatRunner:
         if self.recovery is not None:
             self.recovery.sweep()
         if self.sd_monitor is not None:
+            if not self.node.in_contact():
+                # Cut off (or between clients): no SD verdicts from here; each SD gets a fresh
+                # window once this CD is back in contact.
+                self.sd_monitor.set_watched([])
+                return
             if self.sd_ids is not None:
                 mine = assign_sds(sd_ids=self.sd_ids(), cd_ids=self.node.members).get(self.node.cd_id, [])
                 self.sd_monitor.set_watched(mine)

@@ -145,6 +145,20 @@ class CoordinatorNode:
                         if p in self.members and p != self.cd_id and now - t <= self.config.lease_s)
         return fresh >= majority(len(self.members))
 
+    def in_contact(self) -> bool:
+        """Whether this CD hears the fleet now: a client holding its lease, or a server whose
+        client beat it within the detection window (candidates and evicted CDs do not).
+
+        A CD cut off from the fleet cannot tell a silent SD from its own silence: its SD
+        losses would be false alarms (and would reach the base station late, on heal).
+        """
+        with self._lock:
+            if self.role is Role.CLIENT:
+                return self.has_lease()
+            if self.role is Role.SERVER:
+                return self.clock.monotonic() - self.last_client_s <= self.config.timeout_s
+            return False
+
     def next_epoch(self) -> int:
         """A fresh fencing epoch for one reassignment by this client."""
         with self._lock:

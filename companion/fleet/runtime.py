@@ -103,7 +103,7 @@ class FleetMember:
         cfg = config or HeartbeatConfig()
         members = sorted(set(peers) | {cd_id})
         transport = GrpcHeartbeatTransport(cd_targets={k: v for k, v in peers.items() if k != cd_id},
-                                           sd_targets=sd_targets, tls=tls)
+                                           sd_targets=sd_targets, tls=tls, clock=clock)
         reporter = LossReporter(target=base_station, reporter_id=cd_id, clock=clock, tls=tls) \
             if base_station else None
         holder: dict[str, RecoveryService] = {}
