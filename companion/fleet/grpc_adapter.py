@@ -260,6 +260,8 @@ class HeartbeatRunner:
         self.recovery = recovery
         self.sd_monitor = sd_monitor
         self.sd_ids = sd_ids
+        if sd_monitor is not None and sd_monitor.contact_s is None:
+            sd_monitor.contact_s = node.last_contact_s
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.errors: list[str] = []

@@ -159,6 +159,24 @@ class CoordinatorNode:
                 return self.clock.monotonic() - self.last_client_s <= self.config.timeout_s
             return False
 
+    def last_contact_s(self) -> float:
+        """When this CD last heard the fleet: for a client, when a majority last acknowledged it;
+        for a server, the client's last beat; ``-inf`` for candidates and evicted CDs.
+
+        An SD silent only since then may be silent because this CD is (see :class:`SdMonitor`).
+        """
+        with self._lock:
+            if self.role is Role.CLIENT:
+                need = majority(len(self.members)) - 1
+                if need <= 0:
+                    return self.clock.monotonic()
+                acks = sorted((t for p, t in self.acks_s.items() if p in self.members and p != self.cd_id),
+                              reverse=True)
+                return acks[need - 1] if len(acks) >= need else -float("inf")
+            if self.role is Role.SERVER:
+                return self.last_client_s
+            return -float("inf")
+
     def next_epoch(self) -> int:
         """A fresh fencing epoch for one reassignment by this client."""
         with self._lock:
@@ -387,6 +405,12 @@ class SdMonitor:
 
     Call :meth:`set_watched` when the CD view changes (from :func:`assign_sds`), and
     :meth:`tick` every interval.
+
+    ``contact_s`` (e.g. :meth:`CoordinatorNode.last_contact_s`) says when this CD last heard
+    the fleet: an SD is declared lost only if its silence window ran out while this CD was
+    still in contact. A CD cut off the network hears no SD either; without this rule it
+    reported every SD it beats as lost, and the report reached the base station when the
+    cut healed.
     """
 
     cd_id: str
@@ -398,6 +422,7 @@ class SdMonitor:
     reported: set[str] = field(default_factory=set)
     positions: dict[str, LatLon] = field(default_factory=dict)
     mission_seq: dict[str, int] = field(default_factory=dict)
+    contact_s: Callable[[], float] | None = None
 
     def __post_init__(self) -> None:
         self.liveness = LivenessTracker(clock=self.clock, timeout_s=self.config.timeout_s)
@@ -434,8 +459,12 @@ class SdMonitor:
             if r.mission_seq is not None:
                 self.mission_seq[sd] = r.mission_seq
         now = self.clock.monotonic()
+        contact = self.contact_s() if self.contact_s is not None else now
         out = []
         for sd in self.liveness.silent(self.watched):
+            lost_at = self.liveness.link_lost_at_s.get(sd, self.liveness.last_s(sd) + self.liveness.timeout_s)
+            if contact < lost_at:
+                continue  # silent only since this CD lost the fleet: no verdict from here
             out.append(SdLoss(sd_id=sd, reported_by=self.cd_id, detected_at_s=now,
                               last_seen_s=self.liveness.last_s(sd),
                               last_position=self.positions.get(sd),

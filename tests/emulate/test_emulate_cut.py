@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Callable, Iterator
+from dataclasses import dataclass
 
 import grpc
 import pytest
@@ -19,8 +20,8 @@ from companion.fleet.grpc_adapter import (
     GrpcHeartbeatTransport,
     HeartbeatRunner,
 )
-from companion.fleet.heartbeat import HeartbeatConfig, SdBeat, SdBeatReply
-from companion.fleet.local import LocalFleet
+from companion.fleet.heartbeat import HeartbeatConfig, PeerUnreachable, SdBeat, SdBeatReply
+from companion.fleet.local import LocalEndpoint, LocalFleet
 from companion.fleet.membership import CdLoss, CoordinatorNode, SdLoss, SdMonitor
 from missions.clock import SystemClock, VirtualClock
 from missions.proto import aeroresq_pb2_grpc as pbg
@@ -105,10 +106,26 @@ def test_a_cut_server_is_lost_during_the_cut_on_a_sped_up_clock_and_evicted_on_h
     assert "cd2" not in n["cd1"].members and len(sped_up.losses) == 1
 
 
-def test_a_cut_cd_reports_none_of_its_service_drones_lost_during_the_cut_or_after_heal() -> None:
+@dataclass
+class StallingEndpoint:
+    """A CD's SD transport whose failed beat costs its whole timeout, as a stalled gRPC call does."""
+
+    inner: LocalEndpoint
+    clock: VirtualClock
+
+    def send_sd_beat(self, sd_id: str, beat: SdBeat, *, timeout_s: float) -> SdBeatReply:
+        try:
+            return self.inner.send_sd_beat(sd_id, beat, timeout_s=timeout_s)
+        except PeerUnreachable:
+            self.clock.advance(timeout_s)
+            raise
+
+
+@pytest.mark.parametrize("cut", ["cd2", "cd0"])  # a server, the client
+def test_a_cut_cd_reports_none_of_its_service_drones_lost_during_the_cut_or_after_heal(cut: str) -> None:
     clock = VirtualClock()
     fleet = LocalFleet(cd_ids=IDS, clock=clock, config=CFG)
-    sds = [f"sd{i}" for i in range(6)]
+    sds = [f"sd{i}" for i in range(15)]  # 5 a CD: a cut CD's SD round stalls 5 x 5 s
 
     def answer(sd: str) -> Callable[[SdBeat], SdBeatReply]:
         return lambda beat: SdBeatReply(sender_id=sd, position=(39.7, -121.6))
@@ -116,10 +133,10 @@ def test_a_cut_cd_reports_none_of_its_service_drones_lost_during_the_cut_or_afte
     for sd in sds:
         fleet.network.register_sd(sd, answer(sd))
     sd_losses: list[SdLoss] = []
-    runners = {cd: HeartbeatRunner(node=node, clock=clock, sd_ids=lambda: sds,
-                                   sd_monitor=SdMonitor(cd_id=cd, clock=clock, config=CFG,
-                                                        transport=fleet.network.endpoint(cd),
-                                                        on_lost=sd_losses.append))
+    monitors = {cd: SdMonitor(cd_id=cd, clock=clock, config=CFG, on_lost=sd_losses.append,
+                              transport=StallingEndpoint(fleet.network.endpoint(cd), clock))
+                for cd in IDS}
+    runners = {cd: HeartbeatRunner(node=node, clock=clock, sd_ids=lambda: sds, sd_monitor=monitors[cd])
                for cd, node in fleet.nodes.items()}
 
     def step(n: int) -> None:
@@ -129,20 +146,19 @@ def test_a_cut_cd_reports_none_of_its_service_drones_lost_during_the_cut_or_afte
                 r.step()
 
     step(3)
-    assert runners["cd2"].sd_monitor is not None and runners["cd2"].sd_monitor.watched  # cd2 beats its share
-    fleet.network.partition(["cd2"])  # cd2 alone; the other CDs and every SD still talk
+    assert len(monitors[cut].watched) == 5  # the cut CD beats its share
+    fleet.network.partition([cut])  # alone; the other CDs and every SD still talk
     step(8)
-    assert [lo.cd_id for lo in fleet.losses] == ["cd2"]
-    # cd2 heard no SD during the cut, but that is its own silence, not theirs.
+    assert [lo.cd_id for lo in fleet.losses] == [cut]
+    # The cut CD heard no SD during the cut (each beat stalled), but that is its own silence.
     assert [lo.sd_id for lo in sd_losses] == []
-    assert not fleet.nodes["cd2"].in_contact()
-    # The survivors took cd2's SDs over and beat all of them.
-    watched = {sd for cd in ("cd0", "cd1") for sd in runners[cd].sd_monitor.watched}  # type: ignore[union-attr]
-    assert watched == set(sds)
+    assert not fleet.nodes[cut].in_contact()
+    # The survivors took the cut CD's SDs over and beat all of them.
+    assert {sd for cd in IDS if cd != cut for sd in monitors[cd].watched} == set(sds)
     fleet.network.heal()
     step(4)
-    assert fleet.nodes["cd2"].role is Role.EVICTED and sd_losses == []
+    assert fleet.nodes[cut].role is Role.EVICTED and sd_losses == []
     # A real SD loss is still reported, by the survivor that beats it.
     fleet.network.kill("sd4")
     step(5)
-    assert [(lo.sd_id, lo.reported_by in ("cd0", "cd1")) for lo in sd_losses] == [("sd4", True)]
+    assert [(lo.sd_id, lo.reported_by != cut) for lo in sd_losses] == [("sd4", True)]
