@@ -80,6 +80,32 @@ class Request:
         return replace(self, **(fresh | changes))  # type: ignore[arg-type]
 
 
+@dataclass(frozen=True)
+class ProgressUpdate:
+    """One location update of the guided walk, for :meth:`RequestStore.update_many`."""
+
+    r_id: str
+    lambda_f: LatLon
+    t_f_s: float
+    ind: int
+    status: RequestStatus
+    epoch: int
+
+
+@dataclass(frozen=True)
+class Ownership:
+    """Who processes a request now, and what it weighs: the failover's light listing.
+
+    ``len_m`` is the route length (0 for a PENDING request), the bin-packing size.
+    """
+
+    r_id: str
+    c_id_p: str
+    epoch: int
+    status: RequestStatus
+    len_m: float
+
+
 class StoreError(AeroResQError):
     """The store could not be reached or refused an operation."""
 
@@ -107,6 +133,14 @@ class RequestStore(Protocol):
         """
         ...
 
+    def put_many(self, requests: Sequence[Request]) -> None:
+        """Several ``put`` calls in one batch; every request is checked before any is written.
+
+        One StaleOwner refuses the whole batch (one transaction on SQLite; one fence read and
+        one tablet per table on IoTDB).
+        """
+        ...
+
     def update_progress(self, r_id: str, *, lambda_f: LatLon, t_f_s: float, ind: int,
                         status: RequestStatus, epoch: int) -> None:
         """Record a location update of the guided walk; raises StaleOwner on an old epoch.
@@ -126,13 +160,33 @@ class RequestStore(Protocol):
         """
         ...
 
-    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int) -> None:
+    def update_many(self, updates: Sequence[ProgressUpdate]) -> dict[str, StoreError]:
+        """Several ``update_progress`` calls in one round (the tracker's batch).
+
+        Each update is judged on its own, by ``update_progress``'s rules; the refused ones
+        are returned as ``{r_id: error}`` (StaleOwner, UnknownRequest, StoreError) and the
+        others are written. Only StoreUnavailable raises, and then nothing is written.
+        """
+        ...
+
+    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int,
+                      from_c_id_p: str | None = None) -> None:
         """Several ``reassign`` calls under one epoch in one batch: ``moves[new_c_id_p] = r_ids``.
 
         The rules are ``reassign``'s, over the whole batch: every request is checked before any
         is written, so one StaleOwner (or UnknownRequest) moves none. An rID under two owners
         raises StoreError. Backends do it in one round of reads and writes (one transaction on
-        SQLite; one fence read and one tablet per table on IoTDB).
+        SQLite; one fence read and one tablet on IoTDB). ``from_c_id_p`` is a hint (the
+        failover moves one lost CD's requests): a backend may read less with it, and a
+        request that turns out to be elsewhere is still judged on its real owner.
+        """
+        ...
+
+    def owned(self, *, c_id_p: str,
+              statuses: Sequence[RequestStatus] | None = None) -> list[Ownership]:
+        """The requests ``c_id_p`` processes now, without their routes (sorted by rID).
+
+        What the failover needs to bin-pack a lost CD's requests, cheaper than ``list``.
         """
         ...
 

@@ -15,6 +15,7 @@ recorded in ``rejected`` and passed to ``on_rejected``.
 
 from __future__ import annotations
 
+import builtins
 import logging
 import threading
 from collections import deque
@@ -24,6 +25,8 @@ from typing import Any
 
 from companion.store.base import (
     LatLon,
+    Ownership,
+    ProgressUpdate,
     Request,
     RequestStatus,
     RequestStore,
@@ -51,8 +54,8 @@ class QueuedWrite:
     queued_at_s: float = 0.0
     attempts: int = 0
 
-    def apply(self, store: RequestStore) -> None:
-        getattr(store, self.method)(*self.args, **self.kwargs)
+    def apply(self, store: RequestStore) -> Any:
+        return getattr(store, self.method)(*self.args, **self.kwargs)
 
 
 class BufferedStore:
@@ -109,7 +112,7 @@ class BufferedStore:
                 w = self._queue[0]
                 w.attempts += 1
                 try:
-                    w.apply(self.inner)
+                    result = w.apply(self.inner)
                 except StoreUnavailable:
                     self._next_try_s = self.clock.monotonic() + self.retry_s
                     return len(self._queue)
@@ -118,6 +121,14 @@ class BufferedStore:
                     self.rejected.append((w, e))
                     if self.on_rejected is not None:
                         self.on_rejected(w, e)
+                else:
+                    # A batch of updates refuses item by item: report each refusal.
+                    for r_id, err in (result.items() if isinstance(result, dict) else ()):
+                        log.warning("store refused buffered update of %s: %s", r_id, err)
+                        one = QueuedWrite("update_progress", (r_id,), {}, w.queued_at_s, w.attempts)
+                        self.rejected.append((one, err))
+                        if self.on_rejected is not None:
+                            self.on_rejected(one, err)
                 self._queue.popleft()
             return 0
 
@@ -130,40 +141,47 @@ class BufferedStore:
             self.clock.sleep(min(self.retry_s or 0.05, max(0.0, deadline - self.clock.monotonic())))
         return True
 
-    def _write(self, w: QueuedWrite, local: Callable[[], None]) -> None:
+    def _write(self, w: QueuedWrite, local: Callable[[], Any]) -> Any:
+        """Write through (the inner store's answer) or queue (the local view's answer)."""
         with self._lock:
             if self.flush() == 0:
                 try:
-                    w.apply(self.inner)
+                    result = w.apply(self.inner)
                 except StoreUnavailable as e:
                     log.warning("store unavailable, buffering %s: %s", w.method, e)
                     self.outages += 1
                     self._next_try_s = self.clock.monotonic() + self.retry_s
                 else:
                     self._apply_local(local)
-                    return
+                    return result
             if len(self._queue) >= self.max_buffer:
                 raise BufferFull(f"store unavailable and {len(self._queue)} writes buffered "
                                  f"(max_buffer={self.max_buffer}); {w.method} refused")
             # The local view fences too: a write it knows to be stale is refused now.
-            self._apply_local(local, strict=True)
+            result = self._apply_local(local, strict=True)
             w.queued_at_s = self.clock.monotonic()
             self._queue.append(w)
+            return result
 
-    def _apply_local(self, local: Callable[[], None], *, strict: bool = False) -> None:
+    def _apply_local(self, local: Callable[[], Any], *, strict: bool = False) -> Any:
         try:
-            local()
+            return local()
         except UnknownRequest:
-            pass  # never read through us: the store will judge it on replay
+            return None  # never read through us: the store will judge it on replay
         except StoreError:
             if strict:
                 raise
+            return None
 
     # -- RequestStore -------------------------------------------------------------------
 
     def put(self, request: Request) -> None:
         req = request.copy()
         self._write(QueuedWrite("put", (req,)), lambda: self._local.put(req))
+
+    def put_many(self, requests: Sequence[Request]) -> None:
+        batch = [r.copy() for r in requests]
+        self._write(QueuedWrite("put_many", (batch,)), lambda: self._local.put_many(batch))
 
     def update_progress(self, r_id: str, *, lambda_f: LatLon, t_f_s: float, ind: int,
                         status: RequestStatus, epoch: int) -> None:
@@ -172,15 +190,27 @@ class BufferedStore:
         self._write(QueuedWrite("update_progress", (r_id,), kw),
                     lambda: self._local.update_progress(r_id, **kw))
 
+    def update_many(self, updates: Sequence[ProgressUpdate]) -> dict[str, StoreError]:
+        batch = list(updates)
+
+        def local() -> dict[str, StoreError]:
+            # The local view only knows what was read through us: unknown rIDs are the store's call.
+            refused = self._local.update_many(batch)
+            return {k: e for k, e in refused.items() if not isinstance(e, UnknownRequest)}
+
+        result = self._write(QueuedWrite("update_many", (batch,)), local)
+        return result if isinstance(result, dict) else {}
+
     def reassign(self, r_ids: Sequence[str], *, new_c_id_p: str, epoch: int) -> None:
         ids = list(r_ids)
         self._write(QueuedWrite("reassign", (ids,), {"new_c_id_p": new_c_id_p, "epoch": epoch}),
                     lambda: self._local.reassign(ids, new_c_id_p=new_c_id_p, epoch=epoch))
 
-    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int) -> None:
+    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int,
+                      from_c_id_p: str | None = None) -> None:
         # Queued as one write: replayed as one batch, so it stays all-or-none.
         batch = {cd: list(ids) for cd, ids in moves.items()}
-        self._write(QueuedWrite("reassign_many", (batch,), {"epoch": epoch}),
+        self._write(QueuedWrite("reassign_many", (batch,), {"epoch": epoch, "from_c_id_p": from_c_id_p}),
                     lambda: self._local.reassign_many(batch, epoch=epoch))
 
     def get(self, r_id: str) -> Request | None:
@@ -208,6 +238,16 @@ class BufferedStore:
                     self._local.load(reqs)
                     return reqs
             return self._local.list(c_id_p=c_id_p, statuses=statuses)
+
+    def owned(self, *, c_id_p: str,
+              statuses: Sequence[RequestStatus] | None = None) -> builtins.list[Ownership]:
+        with self._lock:
+            if self.flush() == 0:
+                try:
+                    return self.inner.owned(c_id_p=c_id_p, statuses=statuses)
+                except StoreUnavailable:
+                    pass
+            return self._local.owned(c_id_p=c_id_p, statuses=statuses)
 
     def close(self, *, drain_s: float = 0.0) -> None:
         """Close the inner store after trying to flush for up to ``drain_s``."""

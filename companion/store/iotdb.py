@@ -2,15 +2,22 @@
 
 Schema (docs/datastore.md has the why and the race analysis)::
 
-    request_doc      TAG r_id, TAG epoch | the whole tuple; one row per put/reassign
+    request_owner    TAG cd, TAG writer | r_id, epoch, c_id_p, kind, status, len_m
+    request_doc      TAG r_id, TAG epoch | the whole tuple; one row per put
     request_progress TAG r_id, TAG epoch | lambda_f, t_f_s, ind, status; one row per update
 
-Each (r_id, epoch) pair is its own device, so the rows an owner writes land in the device of
-the epoch it was given. The current state of a request is read from its highest-epoch device
-only: ``last_by(col, time)`` of ``request_doc`` (row time = write time) overlaid by
-``last_by(col, time)`` of ``request_progress`` (row time = ``t_f_s`` in ms, so a retried update
-overwrites itself). A partitioned old owner's late write therefore lands in a device nobody
-reads any more: it is fenced even when it slips past the epoch check.
+``request_owner`` is the ownership log and the truth about who processes a request: its
+device is the coordinator a row is about (one per CD and writing session, so a handful of
+devices), and a request's owner and epoch are those of its highest-epoch rows. Kinds:
+``own`` (the owner's put, or a status change), ``carry`` (a move: the new owner's row) and
+``moved`` (a move: a marker in the old owner's device). A failover therefore reads one
+device (the lost CD's) and writes one small tablet over a few devices, whatever the number
+of requests; reading many per-request devices is what made it slow.
+
+``request_doc`` and ``request_progress`` keep one device per ``(r_id, epoch)``. The state of a
+request is read from its newest epoch up to the owner's that has rows, ignoring rows of an
+older epoch written (``written_ms``) after the move out of it: a partitioned old owner's late
+write never becomes the state, even when it slipped past the epoch check.
 """
 
 from __future__ import annotations
@@ -21,11 +28,15 @@ import logging
 import re
 import threading
 import time
+import uuid
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from typing import Any, TypeVar
+from dataclasses import dataclass, field
+from typing import Any, NamedTuple, TypeVar
 
 from companion.store.base import (
     LatLon,
+    Ownership,
+    ProgressUpdate,
     Request,
     RequestStatus,
     StoreError,
@@ -57,23 +68,30 @@ DOC_FIELDS: list[tuple[str, int]] = [
     ("lambda_s", _TEXT), ("s_id", _STRING), ("c_id_e", _STRING), ("c_id_p", _STRING),
     ("lambda_esc", _TEXT), ("len_m", _DOUBLE), ("safe_zone_id", _STRING), ("reroutes", _INT32),
     ("stamps", _TEXT), ("status", _STRING), ("ind", _INT32), ("t_f_s", _DOUBLE),
-    ("lambda_f_lat", _DOUBLE), ("lambda_f_lon", _DOUBLE),
+    ("lambda_f_lat", _DOUBLE), ("lambda_f_lon", _DOUBLE), ("written_ms", _INT64),
 ]
 PROGRESS_FIELDS: list[tuple[str, int]] = [
     ("lambda_f_lat", _DOUBLE), ("lambda_f_lon", _DOUBLE), ("t_f_s", _DOUBLE), ("ind", _INT32),
-    ("status", _STRING), ("origin", _STRING),
+    ("status", _STRING), ("origin", _STRING), ("written_ms", _INT64),
+]
+OWNER_FIELDS: list[tuple[str, int]] = [
+    ("r_id", _STRING), ("epoch", _INT64), ("c_id_p", _STRING), ("kind", _STRING),
+    ("status", _STRING), ("len_m", _DOUBLE), ("at_ms", _INT64),
 ]
 _SQL_TYPE = {_INT32: "INT32", _INT64: "INT64", _DOUBLE: "DOUBLE", _TEXT: "TEXT",
              _STRING: "STRING"}
+# The owner log's row kinds, and how a reader ranks rows of one epoch (own > carry).
+OWN, CARRY, MOVED = "own", "carry", "moved"
 
 # Status codes that will not heal by retrying: SQL/semantic (7xx) and auth (8xx).
 _FATAL_CODE = re.compile(r"^(7\d\d|8\d\d):")
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-def _create_table_sql(name: str, fields: list[tuple[str, int]]) -> str:
-    cols = ", ".join(f"{n} {_SQL_TYPE[t]} FIELD" for n, t in fields)
-    return f"CREATE TABLE IF NOT EXISTS {name} (r_id STRING TAG, epoch STRING TAG, {cols})"
+def _create_table_sql(name: str, tags: Sequence[str], fields: list[tuple[str, int]]) -> str:
+    cols = ", ".join([*(f"{t} STRING TAG" for t in tags),
+                      *(f"{n} {_SQL_TYPE[t]} FIELD" for n, t in fields)])
+    return f"CREATE TABLE IF NOT EXISTS {name} ({cols})"
 
 
 def _quote(s: str) -> str:
@@ -87,6 +105,10 @@ def _ms(t_s: float) -> int:
 def _py(value: Any) -> Any:
     """numpy scalars from the client -> plain Python."""
     return value.item() if hasattr(value, "item") else value
+
+
+def _time_ms(value: Any) -> int:
+    return round(value.timestamp() * 1000) if hasattr(value, "timestamp") else int(value)
 
 
 def _plain_column(values: list[Any]) -> list[Any]:
@@ -104,6 +126,79 @@ def _plain_column(values: list[Any]) -> list[Any]:
     return out
 
 
+@dataclass
+class Owner:
+    """A request's ownership as the owner log says: the reduction of its rows.
+
+    ``moves_ms`` maps each epoch entered by a move to the time of that move (the earliest
+    carry/marker row), the cut-off for rows of older epochs.
+    """
+
+    r_id: str
+    c_id_p: str
+    epoch: int
+    status: RequestStatus | None
+    len_m: float
+    moves_ms: dict[int, int] = field(default_factory=dict)
+
+    def cutoff_ms(self, epoch: int) -> int | None:
+        """Rows of ``epoch`` written after this time came after the move out of it."""
+        later = [t for e, t in self.moves_ms.items() if e > epoch]
+        return min(later) if later else None
+
+
+class OwnerRow(NamedTuple):
+    """One owner-log row as read back; ``at_ms`` is the wall time of a move (its rows share it)."""
+
+    cd: str
+    r_id: str
+    epoch: int
+    c_id_p: str
+    kind: str
+    status: str | None
+    len_m: float | None
+    time_ms: int
+    at_ms: int | None = None
+
+
+def reduce_owner_rows(rows: Iterable[OwnerRow]) -> dict[str, Owner]:
+    """Ownership per rID from owner-log rows (any subset of devices that holds its newest epoch).
+
+    The owner is named by the highest-epoch rows; status and length come from the owner's
+    newest ``own`` row of that epoch, else from the move's ``carry`` row. A request whose
+    newest rows are only a ``moved`` marker has the marker's new owner and no status here.
+
+    >>> rows = [OwnerRow("cd1", "r", 0, "cd1", "own", "ACTIVE", 90.0, 10),
+    ...         OwnerRow("cd1", "r", 3, "cd2", "moved", None, None, 18, 25),
+    ...         OwnerRow("cd2", "r", 3, "cd2", "carry", "ACTIVE", 90.0, 17, 25)]
+    >>> o = reduce_owner_rows(rows)["r"]
+    >>> (o.c_id_p, o.epoch, o.status.value, o.moves_ms)
+    ('cd2', 3, 'ACTIVE', {3: 25})
+    """
+    by_id: dict[str, list[OwnerRow]] = {}
+    for row in rows:
+        by_id.setdefault(row.r_id, []).append(row)
+    out: dict[str, Owner] = {}
+    rank = {OWN: 2, CARRY: 1, MOVED: 0}
+    for r_id, rs in by_id.items():
+        top = max(r.epoch for r in rs)
+        at = [r for r in rs if r.epoch == top]
+        # Two movers at one epoch (a split brain): the later move names the owner.
+        owner = max(at, key=lambda r: (r.kind != OWN, r.time_ms)).c_id_p
+        info = [r for r in at if r.kind != MOVED and r.cd == owner and r.status is not None]
+        best = max(info, key=lambda r: (rank[r.kind], r.time_ms)) if info else None
+        moves: dict[int, int] = {}
+        for r in rs:
+            if r.kind != OWN:
+                t = r.at_ms if r.at_ms is not None else r.time_ms
+                moves[r.epoch] = min(moves.get(r.epoch, t), t)
+        out[r_id] = Owner(r_id=r_id, c_id_p=owner, epoch=top,
+                          status=None if best is None else check_status(best.status),
+                          len_m=0.0 if best is None or best.len_m is None else float(best.len_m),
+                          moves_ms=moves)
+    return out
+
+
 class IoTDBRequestStore:
     """``RequestStore`` on an IoTDB cluster; fails over between ``node_urls``.
 
@@ -118,11 +213,23 @@ class IoTDBRequestStore:
         (apache-iotdb uses one value for both): keep it above the slowest statement
         (creating the database on a fresh node takes about a second).
     lazy : do not connect in the constructor (the first operation does).
+    clock_skew_s : how far writers' clocks (and an insert in flight) may lag this one: a
+        device of the owner log is re-read from this far behind the newest row seen.
+
+    Notes
+    -----
+    Each instance writes the owner log under its own ``writer`` tag, so row times (this
+    instance's clock, strictly increasing) never collide with another writer's. It caches
+    the owner-log rows it read and the ownership it read or wrote. Before a fenced write
+    it re-reads the newest rows of the cached owner's devices (one small query per batch),
+    so a move by anyone is seen; a failover's read of a device this client read before
+    costs only its last seconds of rows.
     """
 
     def __init__(self, node_urls: Sequence[str], *, user: str = "root", password: str = "root",
                  database: str = "aeroresq", retry_s: float = 20.0,
-                 connect_timeout_s: float = 3.0, lazy: bool = False) -> None:
+                 connect_timeout_s: float = 3.0, lazy: bool = False,
+                 clock_skew_s: float = 5.0) -> None:
         if not node_urls:
             raise StoreError("IoTDB store needs at least one node URL")
         for url in node_urls:
@@ -140,6 +247,13 @@ class IoTDBRequestStore:
         self._session: Any = None
         self._schema_ready = False
         self._last_ms = 0
+        self._batch_ms = 0
+        self.writer = uuid.uuid4().hex[:12]
+        self._owners: dict[str, Owner] = {}
+        self._skew_ms = round(clock_skew_s * 1000)
+        # cd -> {(writer, time_ms): row}, and the newest row time seen there.
+        self._dev_rows: dict[str, dict[tuple[str, int], OwnerRow]] = {}
+        self._dev_seen_ms: dict[str, int] = {}
         self._closed = False
         if not lazy:
             self._run(lambda s: None)
@@ -161,9 +275,10 @@ class IoTDBRequestStore:
                 s.execute_non_query_statement(f"CREATE DATABASE IF NOT EXISTS {self.database}")
             s.execute_non_query_statement(f"USE {self.database}")
             if not self._schema_ready:
-                s.execute_non_query_statement(_create_table_sql("request_doc", DOC_FIELDS))
-                s.execute_non_query_statement(_create_table_sql("request_progress",
-                                                                PROGRESS_FIELDS))
+                for name, tags, fields in (("request_doc", ("r_id", "epoch"), DOC_FIELDS),
+                                           ("request_progress", ("r_id", "epoch"), PROGRESS_FIELDS),
+                                           ("request_owner", ("cd", "writer"), OWNER_FIELDS)):
+                    s.execute_non_query_statement(_create_table_sql(name, tags, fields))
                 self._schema_ready = True
         except BaseException:
             s.close()
@@ -219,14 +334,15 @@ class IoTDBRequestStore:
         return [list(r) for r in zip(*cols, strict=True)]
 
     def _insert(self, s: Any, table: str, fields: list[tuple[str, int]],
-                rows: list[tuple[str, int, int, list[Any]]]) -> None:
-        """``rows``: (r_id, epoch, time_ms, field values)."""
+                rows: list[tuple[str, str, int, list[Any]]]) -> None:
+        """``rows``: (tag 1, tag 2, time_ms, field values); the tags of ``table``."""
         from iotdb.utils.IoTDBConstants import TSDataType
         from iotdb.utils.Tablet import ColumnType, Tablet
 
         if not rows:
             return
-        names = ["r_id", "epoch", *(n for n, _ in fields)]
+        tags = ("cd", "writer") if table == "request_owner" else ("r_id", "epoch")
+        names = [*tags, *(n for n, _ in fields)]
         types = [TSDataType(_STRING), TSDataType(_STRING), *(TSDataType(t) for _, t in fields)]
         kinds = [ColumnType.TAG, ColumnType.TAG, *([ColumnType.FIELD] * len(fields))]
         rows = sorted(rows, key=lambda r: r[2])
@@ -238,39 +354,145 @@ class IoTDBRequestStore:
         self._last_ms = max(_ms(time.time()), self._last_ms + 1)
         return self._last_ms
 
-    def _states(self, s: Any, where: str = "") -> dict[str, Request]:
-        """Current state of every request matching ``where`` (a clause on r_id)."""
-        doc_cols = ", ".join(f"last_by({n}, time)" for n, _ in DOC_FIELDS)
-        docs = self._query(s, f"SELECT r_id, epoch, {doc_cols} "
-                              f"FROM request_doc {where} GROUP BY r_id, epoch")
-        best: dict[str, tuple[int, list[Any]]] = {}
-        for row in docs:
-            r_id, epoch = str(row[0]), int(row[1])
-            if r_id not in best or epoch > best[r_id][0]:
-                best[r_id] = (epoch, row[2:])
-        if not best:
+    def _batch_times(self, n: int) -> list[int]:
+        """``n`` distinct times for a move's rows, under their own writer tag.
+
+        They may run ahead of the clock (a move's rows rank below the owner's own rows, so
+        their times order nothing), which keeps them inside every reader's re-read window.
+        """
+        start = max(_ms(time.time()), self._batch_ms + 1)
+        self._batch_ms = start + n - 1
+        return list(range(start, start + n))
+
+    # -- the owner log ------------------------------------------------------------------------
+
+    _OWNER_COLS = "cd, r_id, epoch, c_id_p, kind, status, len_m, time, at_ms, writer"
+
+    def _owner_rows(self, s: Any, where: str) -> list[tuple[str, OwnerRow]]:
+        """(writer, row) pairs."""
+        rows = self._query(s, f"SELECT {self._OWNER_COLS} FROM request_owner {where}")
+        return [(str(w), OwnerRow(str(cd), str(r), int(e), str(c), str(k), None if st is None else str(st),
+                                  None if ln is None else float(ln), _time_ms(t),
+                                  None if at is None else int(at)))
+                for cd, r, e, c, k, st, ln, t, at, w in rows]
+
+    def _remember(self, owners: Mapping[str, Owner]) -> None:
+        """Merge read ownership into the cache (a newer epoch wins; a marker keeps what is known)."""
+        for r_id, o in owners.items():
+            old = self._owners.get(r_id)
+            if old is None or o.epoch > old.epoch or (o.epoch == old.epoch and o.status is not None):
+                if o.status is None and old is not None:
+                    o = Owner(o.r_id, o.c_id_p, o.epoch, old.status, old.len_m, o.moves_ms)
+                self._owners[r_id] = o
+
+    def _owners_of(self, s: Any, r_ids: Iterable[str] | None) -> dict[str, Owner]:
+        """Authoritative ownership of ``r_ids`` (None: every request); refreshes the cache."""
+        where = "" if r_ids is None else self._where_ids(r_ids)
+        if where == "WHERE r_id IN ()":
             return {}
-        prog_cols = ", ".join(f"last_by({n}, time)" for n, _ in PROGRESS_FIELDS)
-        progress = {(str(r[0]), int(r[1])): r[2:] for r in self._query(
-            s, f"SELECT r_id, epoch, {prog_cols} FROM request_progress {where} "
-               "GROUP BY r_id, epoch")}
+        owners = reduce_owner_rows(row for _, row in self._owner_rows(s, where))
+        self._remember(owners)
+        return owners
+
+    def _scan_devices(self, s: Any, cds: Iterable[str]) -> dict[str, dict[str, Owner]]:
+        """The owner log of some CDs' devices, reduced per CD: what each owns or lost, and when.
+
+        Rows are cached per CD, so a device read before is re-read only from ``clock_skew_s``
+        behind its newest row (one query for all of ``cds``).
+        """
+        cds = sorted(set(cds))
+        if not cds:
+            return {}
+        known = [cd for cd in cds if cd in self._dev_rows]
+        fresh = [cd for cd in cds if cd not in self._dev_rows]
+        clauses = []
+        if fresh:
+            clauses.append(f"cd IN ({', '.join(_quote(c) for c in fresh)})")
+        if known:
+            since = min(self._dev_seen_ms[cd] for cd in known) - self._skew_ms
+            clauses.append(f"(cd IN ({', '.join(_quote(c) for c in known)}) AND time >= {since})")
+        for writer, row in self._owner_rows(s, "WHERE " + " OR ".join(clauses)):
+            self._dev_rows.setdefault(row.cd, {})[(writer, row.time_ms)] = row
+            # Rows written ahead of the clock (a move's) must not push the re-read window past
+            # rows still in flight: the window follows this client's clock too.
+            self._dev_seen_ms[row.cd] = max(self._dev_seen_ms.get(row.cd, 0),
+                                            min(row.time_ms, _ms(time.time())))
         out = {}
-        for r_id, (epoch, vals) in best.items():
-            d = {n: v for (n, _), v in zip(DOC_FIELDS, vals, strict=True)}
-            p = progress.get((r_id, epoch))
+        for cd in cds:
+            self._dev_rows.setdefault(cd, {})
+            self._dev_seen_ms.setdefault(cd, 0)
+            out[cd] = reduce_owner_rows(self._dev_rows[cd].values())
+            self._remember(out[cd])
+        return out
+
+    def _device_owners(self, s: Any, cd: str) -> dict[str, Owner]:
+        return self._scan_devices(s, [cd])[cd]
+
+    def _fence(self, s: Any, r_ids: Sequence[str]) -> dict[str, Owner]:
+        """Current ownership of ``r_ids`` for a fenced write: the cache, checked for moves."""
+        cached = [r for r in r_ids if r in self._owners]
+        self._scan_devices(s, {self._owners[r].c_id_p for r in cached})
+        misses = [r for r in r_ids if r not in self._owners]
+        if misses:
+            self._owners_of(s, misses)
+        return {r: self._owners[r] for r in r_ids if r in self._owners}
+
+    def _own_row(self, r_id: str, cd: str, epoch: int, status: RequestStatus,
+                 len_m: float) -> tuple[str, str, int, list[Any]]:
+        return (cd, self.writer, self._next_ms(),
+                [r_id, int(epoch), cd, OWN, status.value, float(len_m), None])
+
+    # -- request state ------------------------------------------------------------------------
+
+    def _last_rows(self, s: Any, table: str, fields: list[tuple[str, int]],
+                   where: str) -> dict[tuple[str, int], list[Any]]:
+        cols = ", ".join(f"last_by({n}, time)" for n, _ in fields)
+        return {(str(r[0]), int(r[1])): r[2:] for r in self._query(
+            s, f"SELECT r_id, epoch, {cols} FROM {table} {where} GROUP BY r_id, epoch")}
+
+    def _pick(self, s: Any, table: str, fields: list[tuple[str, int]], owner: Owner,
+              rows: dict[tuple[str, int], list[Any]]) -> dict[str, Any] | None:
+        """The newest row of the newest epoch <= the owner's, skipping writes after a move."""
+        epochs = sorted((e for (r, e) in rows if r == owner.r_id and e <= owner.epoch), reverse=True)
+        for e in epochs:
+            vals = dict(zip((n for n, _ in fields), rows[(owner.r_id, e)], strict=True))
+            cut = owner.cutoff_ms(e)
+            if cut is None or vals["written_ms"] is None or vals["written_ms"] <= cut:
+                return vals
+            # A late write of an old owner: take that epoch's last row from before the move.
+            cols = ", ".join(f"last_by({n}, time)" for n, _ in fields)
+            got = self._query(s, f"SELECT {cols} FROM {table} WHERE r_id = {_quote(owner.r_id)} "
+                                 f"AND epoch = '{e}' AND written_ms <= {cut}")
+            if got and any(v is not None for v in got[0]):
+                return dict(zip((n for n, _ in fields), got[0], strict=True))
+        return None
+
+    def _states(self, s: Any, owners: Mapping[str, Owner]) -> dict[str, Request]:
+        """Current state of the requests ``owners`` names."""
+        if not owners:
+            return {}
+        where = self._where_ids(owners) if len(owners) < 5000 else ""
+        docs = self._last_rows(s, "request_doc", DOC_FIELDS, where)
+        progress = self._last_rows(s, "request_progress", PROGRESS_FIELDS, where)
+        out = {}
+        for r_id, o in owners.items():
+            d = self._pick(s, "request_doc", DOC_FIELDS, o, docs)
+            if d is None:
+                continue  # an owner row without its doc: a put that did not finish
+            p = self._pick(s, "request_progress", PROGRESS_FIELDS, o, progress)
             if p is not None:
-                d |= {n: v for (n, _), v in zip(PROGRESS_FIELDS, p, strict=True)}
-            out[r_id] = self._request(r_id, epoch, d)
+                d |= {n: v for n, v in p.items() if n != "written_ms"}
+            out[r_id] = self._request(r_id, o.epoch, o.c_id_p, d)
         return out
 
     @staticmethod
-    def _request(r_id: str, epoch: int, d: dict[str, Any]) -> Request:
+    def _request(r_id: str, epoch: int, c_id_p: str, d: dict[str, Any]) -> Request:
         f_lat = d["lambda_f_lat"]
         return Request(
             r_id=r_id, t_d_s=float(d["t_d_s"]), t_e_s=d["t_e_s"],
             lambda_d=(float(d["lambda_d_lat"]), float(d["lambda_d_lon"])),
             lambda_s=latlons_from_json(d["lambda_s"]), s_id=str(d["s_id"]),
-            c_id_e=str(d["c_id_e"]), c_id_p=str(d["c_id_p"]),
+            c_id_e=str(d["c_id_e"]), c_id_p=c_id_p,
             lambda_esc=latlons_from_json(d["lambda_esc"]),
             lambda_f=None if f_lat is None else (float(f_lat), float(d["lambda_f_lon"])),
             t_f_s=d["t_f_s"], ind=int(d["ind"]), len_m=float(d["len_m"]),
@@ -278,23 +500,24 @@ class IoTDBRequestStore:
             reroutes=int(d["reroutes"]), stamps=stamps_from_json(d["stamps"]))
 
     @staticmethod
-    def _doc_values(r: Request) -> list[Any]:
+    def _doc_values(r: Request, written_ms: int) -> list[Any]:
         f = r.lambda_f
         return [float(r.t_d_s), r.t_e_s, float(r.lambda_d[0]), float(r.lambda_d[1]),
                 latlons_to_json(r.lambda_s), r.s_id, r.c_id_e, r.c_id_p,
                 latlons_to_json(r.lambda_esc), float(r.len_m), r.safe_zone_id, int(r.reroutes),
                 stamps_to_json(r.stamps), r.status.value, int(r.ind), r.t_f_s,
-                None if f is None else float(f[0]), None if f is None else float(f[1])]
+                None if f is None else float(f[0]), None if f is None else float(f[1]),
+                written_ms]
 
     @staticmethod
-    def _progress_row(r: Request) -> tuple[str, int, int, list[Any]]:
-        """The dynamic fields of a put/reassign; ``origin`` stays NULL, and since NULLs do not
+    def _progress_row(r: Request, written_ms: int) -> tuple[str, str, int, list[Any]]:
+        """The dynamic fields of a put; ``origin`` stays NULL, and since NULLs do not
         overwrite, an update at the same t_f keeps its ``origin = 'update'`` mark."""
         f = r.lambda_f
         t_s = r.t_f_s if r.t_f_s is not None else (r.t_e_s if r.t_e_s is not None else r.t_d_s)
-        return (r.r_id, r.epoch, _ms(t_s),
+        return (r.r_id, str(r.epoch), _ms(t_s),
                 [None if f is None else float(f[0]), None if f is None else float(f[1]),
-                 r.t_f_s, int(r.ind), r.status.value, None])
+                 r.t_f_s, int(r.ind), r.status.value, None, written_ms])
 
     def _where_ids(self, r_ids: Iterable[str]) -> str:
         ids = sorted(set(r_ids))
@@ -305,86 +528,161 @@ class IoTDBRequestStore:
 
     # -- RequestStore -----------------------------------------------------------------------
 
-    def _epochs(self, s: Any, r_id: str) -> dict[int, int]:
-        """epoch -> latest progress row time (ms) of ``r_id``; one cheap query, the fence read.
-
-        Every put/reassign writes its progress row before its doc row, so an epoch that has a
-        doc row always shows up here.
-        """
-        rows = self._query(s, "SELECT epoch, max(time) FROM request_progress "
-                              f"{self._where_ids([r_id])} GROUP BY epoch")
-        return {int(e): round(t.timestamp() * 1000) if hasattr(t, "timestamp") else int(t)
-                for e, t in rows}
-
     def put(self, request: Request) -> None:
-        validate(request)
-        req = request.copy()
+        self.put_many([request])
+
+    def put_many(self, requests: Sequence[Request]) -> None:
+        """One fence read for the batch, then one tablet per table."""
+        for r in requests:
+            validate(r)
+        reqs = [r.copy() for r in requests]
+        if not reqs:
+            return
+        if len({r.r_id for r in reqs}) != len(reqs):
+            raise StoreError("put_many: an rID appears twice in the batch")
 
         def op(s: Any) -> None:
-            epochs = self._epochs(s, req.r_id)
-            check_put(max(epochs) if epochs else None, req)
-            row = self._progress_row(req)
-            if req.epoch in epochs and row[2] <= epochs[req.epoch]:
-                # A put replaces the whole request: its row must sort after the current one
-                # (or last_by keeps the old location/status), and must not overwrite an
-                # update's row at the same time (that would rewrite history).
-                row = (row[0], row[1], epochs[req.epoch] + 1, row[3])
-            self._insert(s, "request_progress", PROGRESS_FIELDS, [row])
-            self._insert(s, "request_doc", DOC_FIELDS,
-                         [(req.r_id, req.epoch, self._next_ms(), self._doc_values(req))])
+            ids = [r.r_id for r in reqs]
+            # epoch -> latest progress time per request that exists (every put writes progress).
+            where = self._where_ids(ids)
+            epochs: dict[str, dict[int, int]] = {}
+            for r_id, e, t in self._query(s, "SELECT r_id, epoch, max(time) FROM request_progress "
+                                             f"{where} GROUP BY r_id, epoch"):
+                epochs.setdefault(str(r_id), {})[int(e)] = _time_ms(t)
+            owners = self._fence(s, [i for i in ids if i in epochs])
+            for r in reqs:
+                cur = owners.get(r.r_id)
+                check_put(cur.epoch if cur is not None else None, r)
+            prog, docs, own = [], [], []
+            fresh: dict[str, Owner] = {}
+            for req in reqs:
+                cur = owners.get(req.r_id)
+                known = epochs.get(req.r_id, {})
+                now = self._next_ms()
+                row = self._progress_row(req, now)
+                if req.epoch in known and row[2] <= known[req.epoch]:
+                    # A put replaces the whole request: its row must sort after the current one
+                    # (or last_by keeps the old location/status), and must not overwrite an
+                    # update's row at the same time (that would rewrite history).
+                    row = (row[0], row[1], known[req.epoch] + 1, row[3])
+                prog.append(row)
+                docs.append((req.r_id, str(req.epoch), now, self._doc_values(req, now)))
+                own.append(self._own_row(req.r_id, req.c_id_p, req.epoch, req.status, req.len_m))
+                moves = dict(cur.moves_ms) if cur is not None else {}
+                if cur is not None and (cur.c_id_p != req.c_id_p or cur.epoch != req.epoch):
+                    # A put that changes the owner is a move: mark it in the old owner's device.
+                    own.append((cur.c_id_p, self.writer, self._next_ms(),
+                                [req.r_id, int(req.epoch), req.c_id_p, MOVED, None, None, now]))
+                    if req.epoch > cur.epoch:
+                        moves[req.epoch] = now
+                fresh[req.r_id] = Owner(req.r_id, req.c_id_p, req.epoch, req.status, req.len_m, moves)
+            # Progress, then doc, then owner: a request is visible once its owner row lands.
+            self._insert(s, "request_progress", PROGRESS_FIELDS, prog)
+            self._insert(s, "request_doc", DOC_FIELDS, docs)
+            self._insert(s, "request_owner", OWNER_FIELDS, own)
+            self._owners.update(fresh)
 
         self._run(op)
 
     def update_progress(self, r_id: str, *, lambda_f: LatLon, t_f_s: float, ind: int,
                         status: RequestStatus, epoch: int) -> None:
-        status = check_status(status)
-        row = (r_id, epoch, _ms(t_f_s),
-               [float(lambda_f[0]), float(lambda_f[1]), float(t_f_s), int(ind), status.value,
-                "update"])
+        refused = self.update_many([ProgressUpdate(r_id, lambda_f, t_f_s, ind, status, epoch)])
+        if r_id in refused:
+            raise refused[r_id]
 
-        def op(s: Any) -> None:
-            epochs = self._epochs(s, r_id)
-            if not epochs:
-                raise UnknownRequest(r_id)
-            check_progress(r_id, max(epochs), epoch)
-            self._insert(s, "request_progress", PROGRESS_FIELDS, [row])
+    def update_many(self, updates: Sequence[ProgressUpdate]) -> dict[str, StoreError]:
+        """One fence read for the batch, one progress tablet, one owner tablet if a status changed."""
+        batch = [(u, check_status(u.status)) for u in updates]
+        if not batch:
+            return {}
 
-        self._run(op)
+        def op(s: Any) -> dict[str, StoreError]:
+            owners = self._fence(s, sorted({u.r_id for u, _ in batch}))
+            refused: dict[str, StoreError] = {}
+            rows, own_rows = [], []
+            changed: list[tuple[Owner, RequestStatus]] = []
+            for u, status in batch:
+                o = owners.get(u.r_id)
+                try:
+                    if o is None:
+                        raise UnknownRequest(u.r_id)
+                    check_progress(u.r_id, o.epoch, u.epoch)
+                except StoreError as e:
+                    refused[u.r_id] = e
+                    continue
+                now = self._next_ms()
+                rows.append((u.r_id, str(u.epoch), _ms(u.t_f_s),
+                             [float(u.lambda_f[0]), float(u.lambda_f[1]), float(u.t_f_s),
+                              int(u.ind), status.value, "update", now]))
+                if status is not o.status:
+                    own_rows.append(self._own_row(u.r_id, o.c_id_p, o.epoch, status, o.len_m))
+                    changed.append((o, status))
+            self._insert(s, "request_progress", PROGRESS_FIELDS, rows)
+            self._insert(s, "request_owner", OWNER_FIELDS, own_rows)
+            for o, status in changed:
+                o.status = status
+            return refused
+
+        return self._run(op)
 
     def reassign(self, r_ids: Sequence[str], *, new_c_id_p: str, epoch: int) -> None:
         self.reassign_many({new_c_id_p: r_ids}, epoch=epoch)
 
-    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int) -> None:
-        """One fence read of every moved request, then one tablet per table for all of them.
+    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int,
+                      from_c_id_p: str | None = None) -> None:
+        """One fence read (the lost CD's devices with ``from_c_id_p``), then one owner tablet.
 
-        The race analysis of docs/datastore.md holds per request: each moved request gets its
-        own new device ``(r_id, epoch)``, written progress first, so a late write of an old
-        owner lands in an old device whichever order the rows arrive in.
+        Nothing is copied: the new owner's rows go to the new epoch's devices from its first
+        write on, and readers carry the state over from the old epoch (docs/datastore.md).
         """
         targets = flatten_moves(moves)
         if not targets:
             return
 
         def op(s: Any) -> None:
-            states = self._states(s, self._where_ids(targets))
+            cur: dict[str, Owner] = {}
+            if from_c_id_p is not None:
+                cur = {r: o for r, o in self._device_owners(s, from_c_id_p).items()
+                       if r in targets and o.c_id_p == from_c_id_p}
+            rest = [r for r in targets if r not in cur]
+            if rest:
+                cur |= self._owners_of(s, rest)
             moved = []
             for r_id, cd in targets.items():
-                cur = states.get(r_id)
-                if cur is None:
+                o = cur.get(r_id)
+                if o is None:
                     raise UnknownRequest(r_id)
-                if reassign_action(r_id, cur.epoch, cur.c_id_p, new_c_id_p=cd, epoch=epoch):
-                    moved.append(cur.copy(c_id_p=cd, epoch=epoch))
-            # Progress first: a crash in between leaves the new epoch visible to the fence.
-            self._insert(s, "request_progress", PROGRESS_FIELDS,
-                         [self._progress_row(r) for r in moved])
-            t_ms = self._next_ms()
-            self._insert(s, "request_doc", DOC_FIELDS,
-                         [(r.r_id, r.epoch, t_ms, self._doc_values(r)) for r in moved])
+                if reassign_action(r_id, o.epoch, o.c_id_p, new_c_id_p=cd, epoch=epoch):
+                    moved.append((o, cd))
+            times = iter(self._batch_times(2 * len(moved)))
+            at_ms = _ms(time.time())
+            rows = []
+            for o, cd in moved:
+                t_carry, t_mark = next(times), next(times)
+                rows.append((cd, self.writer + "-m", t_carry,
+                             [o.r_id, int(epoch), cd, CARRY, None if o.status is None else o.status.value,
+                              float(o.len_m), at_ms]))
+                if o.c_id_p != cd:
+                    rows.append((o.c_id_p, self.writer + "-m", t_mark,
+                                 [o.r_id, int(epoch), cd, MOVED, None, None, at_ms]))
+            self._insert(s, "request_owner", OWNER_FIELDS, rows)
+            for o, cd in moved:
+                self._owners[o.r_id] = Owner(o.r_id, cd, epoch, o.status, o.len_m,
+                                             {**o.moves_ms, epoch: at_ms})
 
         self._run(op)
 
+    def owned(self, *, c_id_p: str,
+              statuses: Sequence[RequestStatus] | None = None) -> builtins.list[Ownership]:
+        wanted = {check_status(x) for x in statuses} if statuses is not None else None
+        owners = self._run(lambda s: self._device_owners(s, c_id_p))
+        return sorted((Ownership(o.r_id, o.c_id_p, o.epoch, o.status, o.len_m)
+                       for o in owners.values()
+                       if o.c_id_p == c_id_p and o.status is not None
+                       and (wanted is None or o.status in wanted)), key=lambda o: o.r_id)
+
     def get(self, r_id: str) -> Request | None:
-        return self._run(lambda s: self._states(s, self._where_ids([r_id])).get(r_id))
+        return self._run(lambda s: self._states(s, self._owners_of(s, [r_id])).get(r_id))
 
     def list(self, *, c_id_p: str | None = None,
              statuses: Sequence[RequestStatus] | None = None) -> list[Request]:
@@ -392,12 +690,9 @@ class IoTDBRequestStore:
 
         def op(s: Any) -> dict[str, Request]:
             if c_id_p is None:
-                return self._states(s)
-            # Only requests that ever had a doc row naming c_id_p can be on it now (a moved
-            # one still has its old rows; the state read below takes its newest epoch).
-            ids = [str(r[0]) for r in self._query(
-                s, f"SELECT DISTINCT r_id FROM request_doc WHERE c_id_p = {_quote(c_id_p)}")]
-            return self._states(s, self._where_ids(ids)) if ids else {}
+                return self._states(s, self._owners_of(s, None))
+            owners = {r: o for r, o in self._device_owners(s, c_id_p).items() if o.c_id_p == c_id_p}
+            return self._states(s, owners)
 
         states = self._run(op)
         return sorted((r for r in states.values()
@@ -408,8 +703,8 @@ class IoTDBRequestStore:
     def history(self, r_id: str) -> builtins.list[ProgressRow]:
         """Every location update of ``r_id`` (all epochs), oldest first.
 
-        Only rows written by ``update_progress`` count; the rows a put or a reassign writes to
-        carry the state into a device (``origin`` NULL) are not updates.
+        Only rows written by ``update_progress`` count; the rows a put writes to carry the
+        state into a device (``origin`` NULL) are not updates.
         """
         sql = ("SELECT epoch, t_f_s, lambda_f_lat, lambda_f_lon, ind, status FROM "
                f"request_progress {self._where_ids([r_id])} AND origin = 'update' ORDER BY time")
@@ -422,7 +717,7 @@ class IoTDBRequestStore:
         """Rows in each table (for the emulation's rows-over-time figure)."""
         def op(s: Any) -> dict[str, int]:
             return {t: int(self._query(s, f"SELECT count(*) FROM {t}")[0][0])
-                    for t in ("request_doc", "request_progress")}
+                    for t in ("request_doc", "request_progress", "request_owner")}
         return self._run(op)
 
     def drop_database(self) -> None:
@@ -431,6 +726,9 @@ class IoTDBRequestStore:
             s.execute_non_query_statement(f"DROP DATABASE IF EXISTS {self.database}")
         self._run(op)
         self._schema_ready = False
+        self._owners.clear()
+        self._dev_rows.clear()
+        self._dev_seen_ms.clear()
         with self._lock:
             self._drop_session()
 

@@ -10,7 +10,15 @@ import threading
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 
-from companion.store.base import LatLon, Request, RequestStatus, UnknownRequest
+from companion.store.base import (
+    LatLon,
+    Ownership,
+    ProgressUpdate,
+    Request,
+    RequestStatus,
+    StoreError,
+    UnknownRequest,
+)
 from companion.store.codec import (
     check_progress,
     check_put,
@@ -48,6 +56,16 @@ class MemoryRequestStore:
             check_put(old.epoch if old else None, request)
             self._requests[request.r_id] = request.copy()
 
+    def put_many(self, requests: Sequence[Request]) -> None:
+        for r in requests:
+            validate(r)
+        with self._lock:
+            for r in requests:
+                old = self._requests.get(r.r_id)
+                check_put(old.epoch if old else None, r)
+            for r in requests:
+                self._requests[r.r_id] = r.copy()
+
     def update_progress(self, r_id: str, *, lambda_f: LatLon, t_f_s: float, ind: int,
                         status: RequestStatus, epoch: int) -> None:
         status = check_status(status)
@@ -64,10 +82,21 @@ class MemoryRequestStore:
             # Keyed like the durable backends: a replayed update replaces itself.
             self._history[(r_id, epoch, row.t_f_s)] = row
 
+    def update_many(self, updates: Sequence[ProgressUpdate]) -> dict[str, StoreError]:
+        refused: dict[str, StoreError] = {}
+        for u in updates:
+            try:
+                self.update_progress(u.r_id, lambda_f=u.lambda_f, t_f_s=u.t_f_s, ind=u.ind,
+                                     status=u.status, epoch=u.epoch)
+            except StoreError as e:
+                refused[u.r_id] = e
+        return refused
+
     def reassign(self, r_ids: Sequence[str], *, new_c_id_p: str, epoch: int) -> None:
         self.reassign_many({new_c_id_p: r_ids}, epoch=epoch)
 
-    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int) -> None:
+    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int,
+                      from_c_id_p: str | None = None) -> None:
         targets = flatten_moves(moves)
         with self._lock:
             todo = []
@@ -93,6 +122,11 @@ class MemoryRequestStore:
                            if (c_id_p is None or r.c_id_p == c_id_p)
                            and (wanted is None or r.status in wanted)),
                           key=lambda r: (r.t_d_s, r.r_id))
+
+    def owned(self, *, c_id_p: str,
+              statuses: Sequence[RequestStatus] | None = None) -> builtins.list[Ownership]:
+        return sorted((Ownership(r.r_id, r.c_id_p, r.epoch, r.status, r.len_m)
+                       for r in self.list(c_id_p=c_id_p, statuses=statuses)), key=lambda o: o.r_id)
 
     def load(self, requests: Sequence[Request]) -> None:
         """Overwrite with states read from an authoritative store (no fencing checks)."""

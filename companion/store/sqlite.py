@@ -17,6 +17,8 @@ from pathlib import Path
 
 from companion.store.base import (
     LatLon,
+    Ownership,
+    ProgressUpdate,
     Request,
     RequestStatus,
     StoreError,
@@ -155,41 +157,59 @@ class SQLiteRequestStore:
                 raise StoreUnavailable(f"SQLite store {self.path}: {e}") from e
 
     def put(self, request: Request) -> None:
-        validate(request)
+        self.put_many([request])
+
+    def put_many(self, requests: Sequence[Request]) -> None:
+        for r in requests:
+            validate(r)
         try:
             with self._tx() as db:
-                old = db.execute("SELECT epoch FROM requests WHERE r_id = ?",
-                                 (request.r_id,)).fetchone()
-                check_put(old["epoch"] if old else None, request)
-                db.execute(f"INSERT OR REPLACE INTO requests ({', '.join(COLUMNS)}) "
-                           f"VALUES ({', '.join('?' * len(COLUMNS))})", _row(request))
+                for r in requests:
+                    old = db.execute("SELECT epoch FROM requests WHERE r_id = ?", (r.r_id,)).fetchone()
+                    check_put(old["epoch"] if old else None, r)
+                db.executemany(f"INSERT OR REPLACE INTO requests ({', '.join(COLUMNS)}) "
+                               f"VALUES ({', '.join('?' * len(COLUMNS))})", [_row(r) for r in requests])
         except sqlite3.OperationalError as e:
             raise StoreUnavailable(f"SQLite store {self.path}: {e}") from e
 
     def update_progress(self, r_id: str, *, lambda_f: LatLon, t_f_s: float, ind: int,
                         status: RequestStatus, epoch: int) -> None:
-        status = check_status(status)
-        lat, lon = float(lambda_f[0]), float(lambda_f[1])
+        refused = self.update_many([ProgressUpdate(r_id, lambda_f, t_f_s, ind, status, epoch)])
+        if r_id in refused:
+            raise refused[r_id]
+
+    def update_many(self, updates: Sequence[ProgressUpdate]) -> dict[str, StoreError]:
+        """All in one transaction; each update checked on its own."""
+        refused: dict[str, StoreError] = {}
+        checked = [(u, check_status(u.status)) for u in updates]
         try:
             with self._tx() as db:
-                old = db.execute("SELECT epoch FROM requests WHERE r_id = ?", (r_id,)).fetchone()
-                if old is None:
-                    raise UnknownRequest(r_id)
-                check_progress(r_id, old["epoch"], epoch)
-                db.execute("UPDATE requests SET lambda_f_lat = ?, lambda_f_lon = ?, t_f_s = ?, "
-                           "ind = ?, status = ?, updated_wall_s = (julianday('now') - 2440587.5) * 86400.0 "
-                           "WHERE r_id = ? AND (t_f_s IS NULL OR t_f_s <= ?)",
-                           (lat, lon, float(t_f_s), int(ind), status.value, r_id, float(t_f_s)))
-                # Keyed on (r_id, epoch, t_f_s): a retried update replaces itself, never doubles.
-                db.execute("INSERT OR REPLACE INTO progress VALUES (?, ?, ?, ?, ?, ?, ?)",
-                           (r_id, epoch, float(t_f_s), lat, lon, int(ind), status.value))
+                for u, status in checked:
+                    old = db.execute("SELECT epoch FROM requests WHERE r_id = ?", (u.r_id,)).fetchone()
+                    try:
+                        if old is None:
+                            raise UnknownRequest(u.r_id)
+                        check_progress(u.r_id, old["epoch"], u.epoch)
+                    except StoreError as e:
+                        refused[u.r_id] = e
+                        continue
+                    lat, lon = float(u.lambda_f[0]), float(u.lambda_f[1])
+                    db.execute("UPDATE requests SET lambda_f_lat = ?, lambda_f_lon = ?, t_f_s = ?, "
+                               "ind = ?, status = ?, updated_wall_s = (julianday('now') - 2440587.5) * 86400.0 "
+                               "WHERE r_id = ? AND (t_f_s IS NULL OR t_f_s <= ?)",
+                               (lat, lon, float(u.t_f_s), int(u.ind), status.value, u.r_id, float(u.t_f_s)))
+                    # Keyed on (r_id, epoch, t_f_s): a retried update replaces itself, never doubles.
+                    db.execute("INSERT OR REPLACE INTO progress VALUES (?, ?, ?, ?, ?, ?, ?)",
+                               (u.r_id, u.epoch, float(u.t_f_s), lat, lon, int(u.ind), status.value))
         except sqlite3.OperationalError as e:
             raise StoreUnavailable(f"SQLite store {self.path}: {e}") from e
+        return refused
 
     def reassign(self, r_ids: Sequence[str], *, new_c_id_p: str, epoch: int) -> None:
         self.reassign_many({new_c_id_p: r_ids}, epoch=epoch)
 
-    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int) -> None:
+    def reassign_many(self, moves: Mapping[str, Sequence[str]], *, epoch: int,
+                      from_c_id_p: str | None = None) -> None:
         targets = flatten_moves(moves)
         try:
             with self._tx() as db:
@@ -227,6 +247,17 @@ class SQLiteRequestStore:
         if where:
             sql += " WHERE " + " AND ".join(where)
         return [_request(r) for r in self._query(sql + " ORDER BY t_d_s, r_id", params)]
+
+    def owned(self, *, c_id_p: str,
+              statuses: Sequence[RequestStatus] | None = None) -> builtins.list[Ownership]:
+        sql, params = "SELECT r_id, c_id_p, epoch, status, len_m FROM requests WHERE c_id_p = ?", [c_id_p]
+        if statuses is not None:
+            if not statuses:
+                return []
+            sql += f" AND status IN ({', '.join('?' * len(statuses))})"
+            params += [check_status(x).value for x in statuses]
+        return [Ownership(r["r_id"], r["c_id_p"], r["epoch"], check_status(r["status"]), r["len_m"])
+                for r in self._query(sql + " ORDER BY r_id", params)]
 
     def history(self, r_id: str) -> builtins.list[ProgressRow]:
         """Every location update of ``r_id``, oldest first."""

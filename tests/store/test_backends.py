@@ -5,13 +5,21 @@ from __future__ import annotations
 
 import sqlite3
 import threading
+import time
 from pathlib import Path
 
 import pytest
 from store_helpers import T0, fresh_database, make_request
 
 from companion.store import open_store
-from companion.store.base import Request, RequestStatus, StaleOwner, StoreError, StoreUnavailable
+from companion.store.base import (
+    ProgressUpdate,
+    Request,
+    RequestStatus,
+    StaleOwner,
+    StoreError,
+    StoreUnavailable,
+)
 from companion.store.iotdb import PROGRESS_FIELDS, IoTDBRequestStore
 from companion.store.memory import MemoryRequestStore
 from companion.store.sqlite import SQLiteRequestStore
@@ -148,8 +156,10 @@ def test_iotdb_open_store_and_late_write_of_old_owner_is_invisible(
         # The race of docs/datastore.md: the old owner passed its epoch check, then the
         # reassignment landed, then the old owner's row arrives (later t_f, old epoch).
         store.reassign([r.r_id], new_c_id_p="cd-2", epoch=1)
-        late = (r.r_id, 0, round((T0 + 20) * 1000),
-                [0.0, 0.0, T0 + 20, 7, RequestStatus.PROCESSED.value, "update"])
+        # Written after the move (written_ms now), about a time before it (t_f = T0 + 20).
+        late = (r.r_id, "0", round((T0 + 20) * 1000),
+                [0.0, 0.0, T0 + 20, 7, RequestStatus.PROCESSED.value, "update",
+                 round(time.time() * 1000) + 5])
         store._run(lambda s: store._insert(s, "request_progress", PROGRESS_FIELDS, [late]))
         got = store.get(r.r_id)
         assert got is not None
@@ -179,7 +189,7 @@ def test_iotdb_two_clients_see_each_others_writes(iotdb_single: IoTDBCluster) ->
                               status=RequestStatus.ACTIVE, epoch=0)
         assert {r.r_id for r in a.list(c_id_p="cd-b")} == {r.r_id for r in reqs[:3]}
         assert {r.r_id for r in b.list(c_id_p="cd-a")} == {r.r_id for r in reqs[3:]}
-        assert a.count_rows()["request_doc"] == 8 + 3
+        assert a.count_rows()["request_doc"] == 8  # a move copies no doc
     finally:
         a.drop_database()
         a.close()
@@ -188,3 +198,40 @@ def test_iotdb_two_clients_see_each_others_writes(iotdb_single: IoTDBCluster) ->
 
 def test_request_new_ids_are_unique() -> None:
     assert len({Request.new_id() for _ in range(1000)}) == 1000
+
+
+@pytest.mark.iotdb
+def test_iotdb_a_move_by_another_client_fences_cached_owners(iotdb_single: IoTDBCluster) -> None:
+    """Each client caches ownership; a move written by another must still fence it."""
+    db = fresh_database()
+    owner = IoTDBRequestStore(iotdb_single.node_urls, database=db)
+    mover = IoTDBRequestStore(iotdb_single.node_urls, database=db)
+    heir = IoTDBRequestStore(iotdb_single.node_urls, database=db)
+    try:
+        reqs = [make_request(i, c_id_p="cd-a", status=RequestStatus.ACTIVE) for i in range(5)]
+        for r in reqs:
+            owner.put(r)
+        ups = [ProgressUpdate(r.r_id, r.lambda_esc[1], T0 + 110, 1, RequestStatus.ACTIVE, 0) for r in reqs]
+        assert owner.update_many(ups) == {}
+        mover.reassign_many({"cd-b": [r.r_id for r in reqs[:3]]}, epoch=7, from_c_id_p="cd-a")
+        ups = [ProgressUpdate(r.r_id, r.lambda_esc[2], T0 + 120, 2, RequestStatus.ACTIVE, 0) for r in reqs]
+        refused = owner.update_many(ups)
+        assert set(refused) == {r.r_id for r in reqs[:3]}
+        assert all(isinstance(e, StaleOwner) for e in refused.values())
+        # The heir never saw these requests: it learns the new epoch from the store.
+        ups = [ProgressUpdate(r.r_id, r.lambda_esc[3], T0 + 130, 3, RequestStatus.ACTIVE, 7) for r in reqs[:3]]
+        assert heir.update_many(ups) == {}
+        for r in reqs[:3]:
+            got = owner.get(r.r_id)
+            assert got is not None and (got.c_id_p, got.epoch, got.ind) == ("cd-b", 7, 3)
+        # A second hop: the old owner's cache follows it.
+        mover.reassign_many({"cd-c": [reqs[0].r_id]}, epoch=9, from_c_id_p="cd-b")
+        assert isinstance(heir.update_many([ProgressUpdate(reqs[0].r_id, (0.0, 0.0), T0 + 140, 4,
+                                                           RequestStatus.ACTIVE, 7)])[reqs[0].r_id],
+                          StaleOwner)
+        assert [o.r_id for o in owner.owned(c_id_p="cd-a")] == sorted(r.r_id for r in reqs[3:])
+        assert [o.r_id for o in owner.owned(c_id_p="cd-c")] == [reqs[0].r_id]
+    finally:
+        owner.drop_database()
+        for s_ in (owner, mover, heir):
+            s_.close()

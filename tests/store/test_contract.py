@@ -9,6 +9,7 @@ import pytest
 from store_helpers import T0, make_request
 
 from companion.store.base import (
+    ProgressUpdate,
     Request,
     RequestStatus,
     RequestStore,
@@ -302,3 +303,73 @@ def test_concurrent_writers_from_threads(store: RequestStore) -> None:
         mine = store.list(c_id_p=f"cd-{k}", statuses=[RequestStatus.ACTIVE])
         assert len(mine) == per_thread
         assert all(r.ind == 1 for r in mine)
+
+
+def test_update_many_writes_each_and_returns_the_refused(store: RequestStore) -> None:
+    reqs = [make_request(60 + i, status=RequestStatus.ACTIVE) for i in range(4)]
+    for r in reqs:
+        store.put(r)
+    store.reassign([reqs[1].r_id], new_c_id_p="cd-2", epoch=4)
+    ghost = Request.new_id()
+    ups = [ProgressUpdate(r.r_id, r.lambda_esc[2], T0 + 200, 2, RequestStatus.ACTIVE, 0) for r in reqs]
+    ups[3] = ProgressUpdate(reqs[3].r_id, reqs[3].lambda_esc[-1], T0 + 200, len(reqs[3].lambda_esc),
+                            RequestStatus.PROCESSED, 0)
+    ups.append(ProgressUpdate(ghost, (0.0, 0.0), T0 + 200, 1, RequestStatus.ACTIVE, 0))
+    refused = store.update_many(ups)
+    assert set(refused) == {reqs[1].r_id, ghost}
+    assert isinstance(refused[reqs[1].r_id], StaleOwner)
+    assert isinstance(refused[ghost], UnknownRequest)
+    for r in (reqs[0], reqs[2]):
+        got = store.get(r.r_id)
+        assert got is not None and (got.ind, got.lambda_f) == (2, r.lambda_esc[2])
+    moved = store.get(reqs[1].r_id)
+    assert moved is not None and moved.ind == reqs[1].ind  # the refused update wrote nothing
+    done = store.get(reqs[3].r_id)
+    assert done is not None and done.status is RequestStatus.PROCESSED
+    assert store.update_many([]) == {}
+
+
+def test_owned_lists_what_the_failover_packs(store: RequestStore) -> None:
+    reqs = [make_request(70 + i, status=RequestStatus.ACTIVE if i % 2 else RequestStatus.PENDING)
+            for i in range(6)]
+    for r in reqs:
+        store.put(r)
+    store.update_progress(reqs[5].r_id, lambda_f=reqs[5].lambda_esc[-1], t_f_s=T0 + 190, ind=9,
+                          status=RequestStatus.PROCESSED, epoch=0)
+    store.reassign_many({"cd-5": [reqs[0].r_id, reqs[1].r_id]}, epoch=2, from_c_id_p="cd-1")
+    open_ = [RequestStatus.ACTIVE, RequestStatus.PENDING]
+    mine = store.owned(c_id_p="cd-1", statuses=open_)
+    assert [o.r_id for o in mine] == sorted(r.r_id for r in reqs[2:5])
+    by_id = {r.r_id: r for r in reqs}
+    for o in mine:
+        assert (o.c_id_p, o.epoch, o.status, o.len_m) == ("cd-1", 0, by_id[o.r_id].status,
+                                                           by_id[o.r_id].len_m)
+    assert {o.r_id for o in store.owned(c_id_p="cd-1")} == {r.r_id for r in reqs[2:]}
+    theirs = store.owned(c_id_p="cd-5", statuses=open_)
+    assert [(o.r_id, o.epoch) for o in theirs] == sorted((r.r_id, 2) for r in reqs[:2])
+    assert store.owned(c_id_p="cd-9") == []
+    # A wrong hint is only a hint: the request is judged on its real owner.
+    store.reassign_many({"cd-6": [reqs[0].r_id]}, epoch=3, from_c_id_p="cd-1")
+    got = store.get(reqs[0].r_id)
+    assert got is not None and (got.c_id_p, got.epoch) == ("cd-6", 3)
+    with pytest.raises(StaleOwner):
+        store.reassign_many({"cd-7": [reqs[0].r_id]}, epoch=3, from_c_id_p="cd-6")
+
+
+def test_put_many_is_checked_whole_before_anything_is_written(store: RequestStore) -> None:
+    reqs = [make_request(80 + i, status=RequestStatus.ACTIVE) for i in range(5)]
+    store.put_many(reqs)
+    assert sorted(r.r_id for r in store.list()) == sorted(r.r_id for r in reqs)
+    assert store.get(reqs[2].r_id) == reqs[2]
+    store.reassign([reqs[0].r_id], new_c_id_p="cd-2", epoch=3)
+    fresh = make_request(90)
+    rerouted = reqs[1].copy(len_m=55.0, reroutes=reqs[1].reroutes + 1)
+    with pytest.raises(StaleOwner):
+        store.put_many([fresh, rerouted, reqs[0].copy(ind=4)])  # reqs[0] was moved
+    assert store.get(fresh.r_id) is None
+    got = store.get(reqs[1].r_id)
+    assert got == reqs[1]
+    store.put_many([fresh, rerouted])
+    got = store.get(reqs[1].r_id)
+    assert got == rerouted
+    assert [o.r_id for o in store.owned(c_id_p="cd-2")] == [reqs[0].r_id]
