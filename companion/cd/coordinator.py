@@ -27,7 +27,15 @@ from typing import IO, Any, Protocol
 from companion.cd.dedup import Deduplicator
 from companion.cd.walk import WALK_INTERVAL_S, EvacueePositionSource, GuidedWalk
 from companion.escape.route import EscapePlanner, NoEscapeRoute, OutsideGroundMap, SafeZone
-from companion.store.base import Request, RequestStatus, RequestStore, StaleOwner, StoreError
+from companion.store.base import (
+    ProgressUpdate,
+    Request,
+    RequestStatus,
+    RequestStore,
+    StaleOwner,
+    StoreError,
+    StoreUnavailable,
+)
 from missions.clock import Clock
 from missions.errors import AeroResQError
 
@@ -312,26 +320,34 @@ class Coordinator:
             return 0
         updated = processed = 0
         lengths: dict[str, float] = {}
+        todo: list[tuple[Request, ProgressUpdate]] = []
         for req in mine:
             upd = self.position_source.update(req, now_wall_s=now)
             if upd is None:
                 lengths[req.r_id] = req.len_m
                 continue
             status = RequestStatus.PROCESSED if upd.reached else RequestStatus.ACTIVE
-            try:
-                self.tracker_store.update_progress(req.r_id, lambda_f=upd.lambda_f, t_f_s=upd.t_f_s,
-                                                   ind=upd.ind, status=status, epoch=req.epoch)
-            except StaleOwner:
+            todo.append((req, ProgressUpdate(req.r_id, upd.lambda_f, upd.t_f_s, upd.ind, status, req.epoch)))
+        # One batch per round: one fence read and one write on IoTDB, one transaction on SQLite.
+        try:
+            refused = self.tracker_store.update_many([u for _, u in todo]) if todo else {}
+        except StoreError as exc:
+            log.warning("%s: walk updates of %d requests failed: %s", self.c_id, len(todo), exc)
+            refused = {u.r_id: exc for _, u in todo}
+        for req, u in todo:
+            err = refused.get(u.r_id)
+            if isinstance(err, StaleOwner):
                 continue  # moved to another coordinator meanwhile
-            except StoreError as exc:
-                log.warning("%s: walk update of %s failed: %s", self.c_id, req.r_id, exc)
+            if err is not None:
+                if not isinstance(err, StoreUnavailable):
+                    log.warning("%s: walk update of %s failed: %s", self.c_id, req.r_id, err)
                 lengths[req.r_id] = req.len_m
                 continue
             updated += 1
-            if upd.reached:
+            if u.status is RequestStatus.PROCESSED:
                 processed += 1
-                self.events.write("processed", r_id=req.r_id, c_id=self.c_id, t_f_s=upd.t_f_s,
-                                  walk_s=upd.t_f_s - (req.t_e_s or req.t_d_s), len_m=req.len_m)
+                self.events.write("processed", r_id=req.r_id, c_id=self.c_id, t_f_s=u.t_f_s,
+                                  walk_s=u.t_f_s - (req.t_e_s or req.t_d_s), len_m=req.len_m)
             else:
                 lengths[req.r_id] = req.len_m
         with self._lock:

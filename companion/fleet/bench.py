@@ -58,14 +58,20 @@ def fill_store(store: RequestStore, *, owners: list[str], n_per_owner: dict[str,
     total = sum(n_per_owner.values())
     bar = tqdm(total=total, desc="filling store", file=sys.stderr, disable=not progress, leave=False)
     i = 0
+    batch: list[Request] = []
     for owner in owners:
         for _ in range(n_per_owner.get(owner, 0)):
             status = RequestStatus.ACTIVE if rng.random() < active_share else RequestStatus.PENDING
-            r = synthetic_request(rng, owner=owner, status=status, t_wall_s=1.7e9 + i)
-            store.put(r)
-            out.append(r)
+            batch.append(synthetic_request(rng, owner=owner, status=status, t_wall_s=1.7e9 + i))
             i += 1
-            bar.update()
+            if len(batch) == 100:
+                store.put_many(batch)
+                out += batch
+                bar.update(len(batch))
+                batch = []
+    store.put_many(batch)
+    out += batch
+    bar.update(len(batch))
     bar.close()
     return out
 
@@ -77,10 +83,12 @@ def _pct(xs: list[float], q: float) -> float:
 
 def bench_rebalance(*, open_store: Callable[[int], RequestStore], n_requests: int = 1000, n_cd: int = 8,
                     per_survivor: int = 100, repeat: int = 3, seed: int = 0, method: str = "lpt+ls",
-                    progress: bool = True) -> dict[str, Any]:
+                    progress: bool = True, warm: bool = True) -> dict[str, Any]:
     """Time the recovery of ``n_requests`` after a CD loss, ``repeat`` times on fresh stores.
 
-    ``open_store(i)`` returns an empty store for run ``i``.
+    ``open_store(i)`` returns an empty store for run ``i``. ``warm``: the client read every
+    peer's ownership before the loss, as the heartbeat client's sweep does; cold reads the
+    lost CD's whole owner log at detection.
     """
     cds = [f"cd{i}" for i in range(n_cd)]
     lost, survivors = cds[0], cds[1:]
@@ -93,6 +101,11 @@ def bench_rebalance(*, open_store: Callable[[int], RequestStore], n_requests: in
             fill_store(store, owners=cds, n_per_owner=counts, seed=seed + i, progress=progress)
             loads = {cd: sum(r.len_m for r in store.list(c_id_p=cd, statuses=[RequestStatus.ACTIVE]))
                      for cd in survivors}
+            if warm:
+                # What RecoveryService.sweep does every few heartbeats on the client: read each
+                # peer's ownership, so the failover read is only the newest rows.
+                for cd in cds:
+                    store.owned(c_id_p=cd)
             t_detect = clock.monotonic()
             rec = recover_lost_cd(store=store, lost_cd=lost, survivors_loads_m=loads,
                                   epoch=fencing_epoch(term=2, seq=i + 1), clock=clock,
@@ -102,7 +115,7 @@ def bench_rebalance(*, open_store: Callable[[int], RequestStore], n_requests: in
             store.close()
     key = ["rebalance_ms", "query_ms", "pack_ms", "write_ms", "verify_ms"]
     out: dict[str, Any] = {"n_requests": n_requests, "n_cd": n_cd, "per_survivor": per_survivor,
-                           "repeat": repeat, "method": method, "runs": runs}
+                           "repeat": repeat, "method": method, "warm": warm, "runs": runs}
     for k in key:
         vals = [float(r[k]) for r in runs]  # type: ignore[arg-type]
         out[k] = {"p50": round(statistics.median(vals), 3), "max": round(max(vals), 3)}

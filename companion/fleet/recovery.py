@@ -26,6 +26,7 @@ eviction (a partitioned CD's last requests), and keeps a record per loss.
 
 from __future__ import annotations
 
+import logging
 import statistics
 import threading
 import time
@@ -35,8 +36,17 @@ from dataclasses import dataclass, field
 from companion.fleet.binpack import Method, Packing, pack
 from companion.fleet.heartbeat import FleetError, LatLon
 from companion.fleet.membership import CdLoss, CoordinatorNode
-from companion.store.base import Request, RequestStatus, RequestStore, StaleOwner
+from companion.store.base import (
+    Ownership,
+    Request,
+    RequestStatus,
+    RequestStore,
+    StaleOwner,
+    StoreError,
+)
 from missions.clock import Clock
+
+log = logging.getLogger(__name__)
 
 OPEN_STATUSES = (RequestStatus.ACTIVE, RequestStatus.PENDING)
 Notify = Callable[[str, list[str], int, str], None]  # (new owner, r_ids, epoch, lost CD)
@@ -103,7 +113,7 @@ class Reassignment:
                 "lower_bound_m": None if self.packing is None else round(self.packing.lower_bound_m, 1)}
 
 
-def item_sizes(requests: Sequence[Request]) -> dict[str, float]:
+def item_sizes(requests: Sequence[Request | Ownership]) -> dict[str, float]:
     """Route length per request; PENDING ones get the batch's median ACTIVE length."""
     active = [r.len_m for r in requests if r.status is RequestStatus.ACTIVE and r.len_m > 0]
     estimate = statistics.median(active) if active else 1.0
@@ -138,7 +148,8 @@ def recover_lost_cd(*, store: RequestStore, lost_cd: str, survivors_loads_m: Map
     t_detect = clock.monotonic() if detected_at_s is None else detected_at_s
     survivors = {k: float(v) for k, v in survivors_loads_m.items() if k != lost_cd}
     p0 = time.perf_counter()
-    requests = store.list(c_id_p=lost_cd, statuses=list(OPEN_STATUSES))
+    # The light listing: ownership, status and route length, no routes (one device on IoTDB).
+    requests = store.owned(c_id_p=lost_cd, statuses=list(OPEN_STATUSES))
     p1 = time.perf_counter()
     sizes = item_sizes(requests)
     packing = pack(items=sizes, loads_m=survivors, method=method) if requests else None
@@ -147,7 +158,7 @@ def recover_lost_cd(*, store: RequestStore, lost_cd: str, survivors_loads_m: Map
     moved = {cd: sorted(ids) for cd, ids in moved.items() if ids}
     try:
         if moved:
-            store.reassign_many(moved, epoch=epoch)  # one batch: all moved or none
+            store.reassign_many(moved, epoch=epoch, from_c_id_p=lost_cd)  # one batch: all or none
     except StaleOwner as exc:
         raise Superseded(lost_cd, epoch, exc) from exc
     p3 = time.perf_counter()
@@ -157,7 +168,7 @@ def recover_lost_cd(*, store: RequestStore, lost_cd: str, survivors_loads_m: Map
         moved_ids = {r.r_id for r in requests}
         seen: dict[str, int] = {}
         for cd in moved:
-            for r in store.list(c_id_p=cd, statuses=list(OPEN_STATUSES)):
+            for r in store.owned(c_id_p=cd, statuses=list(OPEN_STATUSES)):
                 if r.r_id in moved_ids:
                     seen[r.r_id] = seen.get(r.r_id, 0) + 1
         duplicated = sum(1 for n in seen.values() if n > 1)
@@ -208,7 +219,8 @@ class RecoveryService:
     """
 
     def __init__(self, *, node: CoordinatorNode, store: RequestStore, clock: Clock,
-                 method: Method = "lpt+ls", notify: Notify | None = None) -> None:
+                 method: Method = "lpt+ls", notify: Notify | None = None,
+                 warm_every_s: float = 5.0) -> None:
         self.node = node
         self.store = store
         self.clock = clock
@@ -216,6 +228,8 @@ class RecoveryService:
         self.notify = notify
         self.records: list[LossRecord] = []
         self.sweeps: list[Reassignment] = []
+        self.warm_every_s = warm_every_s
+        self._warmed_at_s = float("-inf")
         self._lock = threading.Lock()
 
     def handle(self, loss: CdLoss) -> None:
@@ -229,14 +243,34 @@ class RecoveryService:
             except FleetError as exc:
                 self.records.append(LossRecord(loss=loss, reassignment=None, error=str(exc)))
 
+    def warm(self) -> None:
+        """Read every peer's ownership, at most every ``warm_every_s``.
+
+        Any CD may become the client, so each keeps its view of the others' owner logs
+        current; on IoTDB the failover read after a loss is then only the newest rows.
+        """
+        now = self.clock.monotonic()
+        if now - self._warmed_at_s < self.warm_every_s:
+            return
+        self._warmed_at_s = now
+        for cd in sorted(self.node.members):
+            if cd == self.node.cd_id:
+                continue
+            try:
+                self.store.owned(c_id_p=cd)
+            except StoreError as exc:
+                log.debug("warm read of %s failed: %s", cd, exc)
+                return
+
     def sweep(self) -> list[Reassignment]:
-        """Move open requests still owned by evicted CDs (only while holding the lease)."""
+        """Warm the peers' view; move open requests still owned by evicted CDs (with the lease)."""
         out: list[Reassignment] = []
+        self.warm()
         if not self.node.has_lease():
             return out
         with self._lock:
             for cd in sorted(self.node.evicted):
-                if not self.store.list(c_id_p=cd, statuses=list(OPEN_STATUSES)):
+                if not self.store.owned(c_id_p=cd, statuses=list(OPEN_STATUSES)):
                     continue
                 loads = {m: self.node.loads_m.get(m, 0.0) for m in self.node.members}
                 try:

@@ -211,7 +211,8 @@ def run(args: argparse.Namespace) -> int:
             factory = _store_factory(args.store, Path(tmp))
             report["rebalance"] = bench_rebalance(open_store=factory, n_requests=args.requests, n_cd=args.cds,
                                                   per_survivor=args.per_survivor, repeat=args.repeat,
-                                                  method=args.method, progress=not args.json)
+                                                  method=args.method, progress=not args.json,
+                                                  warm=not args.cold)
         except AeroResQError as exc:
             print(f"rebalance: skipped: {exc}", file=sys.stderr)
             report["rebalance"] = {"skipped": str(exc)}
@@ -231,7 +232,7 @@ def run(args: argparse.Namespace) -> int:
     rb = report["rebalance"]
     if "skipped" not in rb:
         print(f"rebalance ({args.store}, {rb['n_requests']} requests of 1 lost CD -> {rb['n_cd'] - 1} survivors, "
-              f"{rb['repeat']} runs, {rb['method']}):")
+              f"{rb['repeat']} runs, {rb['method']}, {'warm' if rb['warm'] else 'cold'} client):")
         print(f"  detection -> all reassigned: p50 {rb['rebalance_ms']['p50']:.1f} ms, "
               f"max {rb['rebalance_ms']['max']:.1f} ms   (target <= 100 ms; paper A: 757 in 1,018 ms)")
         print("  breakdown p50: " + ", ".join(f"{k.split('_')[0]} {rb[k]['p50']:.1f} ms"
@@ -261,6 +262,9 @@ def register(subparsers: Any) -> None:
     p.add_argument("--per-survivor", type=int, default=100, help="requests each survivor already has")
     p.add_argument("--repeat", type=int, default=3)
     p.add_argument("--method", default="lpt+ls", choices=["lpt", "ffd", "lpt+ls"])
+    p.add_argument("--cold", action="store_true",
+                   help="the client never read the peers' ownership before the loss (default: warm, "
+                        "as the heartbeat sweep keeps it)")
     p.add_argument("--gap-cases", type=int, default=300)
     p.add_argument("--no-sd", action="store_true", help="skip the SD re-partition on the SITL")
     p.add_argument("--sd-fire", default=None, help="fire of the SD re-partition (default kenneth; "

@@ -19,7 +19,7 @@ from companion.fleet.recovery import (
     recover_lost_cd,
     resume_points,
 )
-from companion.store.base import RequestStatus, StaleOwner
+from companion.store.base import Ownership, RequestStatus, StaleOwner
 from companion.store.sqlite import SQLiteRequestStore
 from missions.clock import VirtualClock
 
@@ -165,8 +165,9 @@ def test_a_superseded_recovery_moves_none_on_any_survivor(store: SQLiteRequestSt
     class StaleView:
         """The stale client's view: it still sees ``taken`` on cd2 (its read was before the move)."""
 
-        def list(self, **kw: object) -> list[object]:
-            return sorted(stale.values(), key=lambda r: r.r_id)
+        def owned(self, **kw: object) -> list[Ownership]:
+            return sorted((Ownership(r.r_id, r.c_id_p, r.epoch, r.status, r.len_m) for r in stale.values()),
+                          key=lambda o: o.r_id)
 
         def __getattr__(self, name: str) -> object:
             return getattr(store, name)
