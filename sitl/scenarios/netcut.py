@@ -86,24 +86,33 @@ class CutFabric:
             assert task is not None
             pair.conns.add(task)
             try:
-                await pair.open.wait()  # a connection made during a cut hangs here
-                up_r, up_w = await asyncio.open_connection(*pair.target)
-            except OSError:
-                writer.close()
-                pair.conns.discard(task)
-                return
-            try:
-                await asyncio.gather(self._pump(pair, reader, up_w), self._pump(pair, up_r, writer))
+                await self._serve(pair, reader, writer)
+            except asyncio.CancelledError:
+                pass  # close(): end quietly (a cancelled connection task would be logged as an error)
             finally:
-                for w in (writer, up_w):
-                    with contextlib.suppress(Exception):
-                        w.close()
                 pair.conns.discard(task)
 
         pair.server = await asyncio.start_server(on_conn, self.host, 0)
         pair.port = pair.server.sockets[0].getsockname()[1]
         self._pairs[(src, dst)] = pair
         return pair.port
+
+    async def _serve(self, pair: _Pair, reader: asyncio.StreamReader, writer: asyncio.StreamWriter) -> None:
+        try:
+            await pair.open.wait()  # a connection made during a cut hangs here
+            up_r, up_w = await asyncio.open_connection(*pair.target)
+        except OSError:
+            writer.close()
+            return
+        except asyncio.CancelledError:
+            writer.close()
+            raise
+        try:
+            await asyncio.gather(self._pump(pair, reader, up_w), self._pump(pair, up_r, writer))
+        finally:
+            for w in (writer, up_w):
+                with contextlib.suppress(Exception):
+                    w.close()
 
     async def _pump(self, pair: _Pair, r: asyncio.StreamReader, w: asyncio.StreamWriter) -> None:
         while True:
@@ -153,11 +162,15 @@ class CutFabric:
 
     def close(self) -> None:
         async def _close() -> None:
+            tasks = []
             for pair in self._pairs.values():
                 if pair.server is not None:
                     pair.server.close()
-                for t in list(pair.conns):
-                    t.cancel()
+                tasks += list(pair.conns)
+            for t in tasks:
+                t.cancel()
+            if tasks:  # let them unwind before the loop stops (else: "Task was destroyed but it is pending")
+                await asyncio.wait(tasks, timeout=2.0)
         with contextlib.suppress(Exception):
             self._call(_close())
         self._loop.call_soon_threadsafe(self._loop.stop)
