@@ -9,13 +9,45 @@ from typing import Any
 from companion.sd import DETECTORS
 from sitl.emulate.run import FLEETS
 
+DEFAULT_FIRE = "paradise"
+PARADISE_AT = "08:30"   # the paradise version the fleet plans on (HH:MM local)
+
+
+def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill ``--fire/--at/--fleet/--duration`` the user left out (in place; returns ``args``).
+
+    What was typed wins; else a ``--scenario`` preset's fleet, fire and duration; else the
+    command's defaults. ``--at`` defaults to 08:30 on paradise and to the fire's final
+    version elsewhere (palisades versions are ISO date-times, not HH:MM).
+    """
+    from sitl.scenarios.faults import preset
+
+    defaults = dict(getattr(args, "emulate_defaults", None)
+                    or {"fire": DEFAULT_FIRE, "fleet": "small", "duration": 1800.0})
+    if getattr(args, "scenario", None):
+        p = preset(args.scenario)
+        defaults.update(fire=p.fire, fleet=p.fleet, duration=p.duration_s)
+    for name in ("fire", "fleet", "duration"):
+        if getattr(args, name, None) is None:
+            setattr(args, name, defaults[name])
+    if getattr(args, "at", None) is None:
+        args.at = PARADISE_AT if str(args.fire).lower() == DEFAULT_FIRE else None
+    return args
+
 
 def add_emulate_args(p: argparse.ArgumentParser, *, fleet: str = "small", duration_s: float = 1800.0,
                      speedup: float = 10.0) -> None:
-    p.add_argument("--fire", default="paradise", help="paradise (default) or palisades: fires with a road graph")
-    p.add_argument("--at", default="08:30", help="perimeter version (HH:MM local for paradise; default 08:30)")
-    p.add_argument("--fleet", default=fleet, choices=list(FLEETS), help="small 3+10, medium 5+20, large 8+40")
-    p.add_argument("--duration", type=float, default=duration_s, help="surveillance time, fleet seconds")
+    # --fire, --at, --fleet and --duration default to None: a --scenario preset brings its own
+    # (sitl.scenarios.faults.Preset), and only what the user typed overrides it (resolve_defaults).
+    p.add_argument("--fire", default=None,
+                   help="paradise (default) or palisades: fires with a road graph (a --scenario: its own fire)")
+    p.add_argument("--at", default=None,
+                   help="perimeter version (paradise: HH:MM local, default 08:30; other fires: their final one)")
+    p.add_argument("--fleet", default=None, choices=list(FLEETS),
+                   help=f"small 3+10, medium 5+20, large 8+40 (default {fleet}; a --scenario: its own fleet)")
+    p.add_argument("--duration", type=float, default=None,
+                   help=f"surveillance time, fleet seconds (default {duration_s:g}; a --scenario: its own)")
+    p.set_defaults(emulate_defaults={"fire": DEFAULT_FIRE, "fleet": fleet, "duration": duration_s})
     p.add_argument("--max-time", type=float, default=None,
                    help="give up after this much fleet time (default: duration + 4 h of walking)")
     p.add_argument("--speedup", type=float, default=speedup, help="fleet seconds per wall second")
@@ -45,6 +77,7 @@ def add_emulate_args(p: argparse.ArgumentParser, *, fleet: str = "small", durati
 def config_from_args(args: argparse.Namespace) -> Any:
     from sitl.emulate.run import EmulateConfig
 
+    resolve_defaults(args)
     timeline = bool(getattr(args, "timeline", False))
     if timeline:
         from sitl.timeline.emulate import TIMELINE_START_AT
@@ -70,9 +103,12 @@ def headline(report: dict[str, Any]) -> str:
     fails = "".join(f"\n{f['kind']} {f['drone']} @ {f['at_s']} s: detected after {f['detected_after_s']} s, "
                     f"reassigned {f['reassigned']} in {f['rebalance_ms']} ms, lost {f['lost']}"
                     for f in report.get("failures", []))
+    drain = report.get("drain")
+    drained = "" if not drain else (f" | drain {drain['wall_s']} s" + ("" if drain["complete"] else
+                                    f" (gave up: {drain['buffered_left']} buffered, {drain['queued_left']} queued)"))
     return fails.lstrip("\n") + ("\n" if fails else "") + (f"requests {r['total']}: processed {r['processed']}, active {r['active']}, pending {r['pending']}, "
             f"lost {r['lost']} | end-to-end p50 {e2e['p50']} ms, p99 {e2e['p99']} ms, max {e2e['max']} ms "
-            f"| route p50 {lat['route']['p50']} ms | wall {report['wall_s']} s")
+            f"| route p50 {lat['route']['p50']} ms | wall {report['wall_s']} s{drained}")
 
 
 def _run(args: argparse.Namespace) -> int:

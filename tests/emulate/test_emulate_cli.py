@@ -1,0 +1,114 @@
+"""``aeroresq emulate`` options: a ``--scenario`` brings its fleet, fire and duration; the end-of-run drain."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from missions.fires import resolve_perimeter
+from sitl.emulate.bench import register as register_bench
+from sitl.emulate.cli import config_from_args
+from sitl.emulate.cli import register as register_emulate
+from sitl.emulate.run import EmulateConfig, Emulation
+from sitl.scenarios.faults import PRESETS
+
+
+def parse(argv: list[str], *, bench: bool = False) -> argparse.Namespace:
+    ap = argparse.ArgumentParser()
+    sub = ap.add_subparsers()
+    (register_bench if bench else register_emulate)(sub)
+    return ap.parse_args(["emulate", *argv])
+
+
+@pytest.mark.parametrize("name", sorted(PRESETS))
+def test_a_scenario_alone_runs_on_its_own_fleet_fire_and_duration(name: str) -> None:
+    p = PRESETS[name]
+    cfg = config_from_args(parse(["--scenario", name, "--out", "x"]))
+    assert (cfg.fleet, cfg.fire, cfg.duration_s) == (p.fleet, p.fire, p.duration_s)
+    assert cfg.faults == [str(f) for f in p.parsed()]
+    # The perimeter version must be one the fire has (palisades has no 08:30).
+    assert resolve_perimeter(fire=cfg.fire, perimeter_path=None, at=cfg.at).fire.lower() == p.fire
+    # Every drone the preset names exists in that fleet.
+    n_cd, n_sd = cfg.fleet_size()
+    fleet = {f"cd{i}" for i in range(n_cd)} | {f"sd{i}" for i in range(n_sd)}
+    assert {f.target for f in p.parsed() if f.target[:2] in ("cd", "sd")} <= fleet
+
+
+def test_what_the_user_typed_wins_over_the_scenario() -> None:
+    cfg = config_from_args(parse(["--scenario", "A", "--fleet", "small", "--fire", "paradise", "--duration", "300",
+                                  "--out", "x"]))
+    assert (cfg.fleet, cfg.fire, cfg.at, cfg.duration_s) == ("small", "paradise", "08:30", 300.0)
+    cfg = config_from_args(parse(["--scenario", "A", "--duration", "300", "--out", "x"]))
+    assert (cfg.fleet, cfg.fire, cfg.duration_s) == ("large", "palisades", 300.0)
+
+
+def test_without_a_scenario_the_commands_keep_their_defaults() -> None:
+    cfg = config_from_args(parse(["--out", "x"]))
+    assert (cfg.fleet, cfg.fire, cfg.at, cfg.duration_s, cfg.faults) == ("small", "paradise", "08:30", 1800.0, [])
+    args = parse(["--out", "x"], bench=True)
+    cfg = config_from_args(args)
+    assert (cfg.fleet, cfg.duration_s) == ("large", 600.0) and (args.fleet, args.duration) == ("large", 600.0)
+    cfg = config_from_args(parse(["--scenario", "P", "--out", "x"], bench=True))
+    assert (cfg.fleet, cfg.fire, cfg.duration_s) == ("large", "palisades", 1800.0)
+
+
+class Fleet:
+    """Two live CD processes (they only sleep) whose status files a thread rewrites, as CDs do each second."""
+
+    def __init__(self, out: Path, buffered: dict[str, int]) -> None:
+        self.emu = Emulation(EmulateConfig(out=str(out)))
+        (out / "status").mkdir(parents=True)
+        self.buffered = dict(buffered)
+        for c in buffered:
+            self.emu.procs[c] = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._write, daemon=True)
+        self._thread.start()
+
+    def _write(self) -> None:
+        while not self._stop.is_set():
+            for c, n in list(self.buffered.items()):
+                st: dict[str, Any] = {"c_id": c, "t_wall_s": time.time(), "buffered": n, "pending_q": 0,
+                                      "active_q": 0, "idle": True}
+                p = self.emu.out / "status" / f"{c}.json"
+                p.with_suffix(".tmp").write_text(json.dumps(st))
+                p.with_suffix(".tmp").replace(p)
+            self._stop.wait(0.2)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(2)
+        for p in self.emu.procs.values():
+            p.kill()
+            p.wait(5)
+
+
+def test_the_drain_waits_for_buffered_writes_then_reports_its_time(tmp_path: Path,
+                                                                   capsys: pytest.CaptureFixture[str]) -> None:
+    fleet = Fleet(tmp_path / "em", {"cd0": 0, "cd1": 7})
+    try:
+        threading.Timer(1.5, lambda: fleet.buffered.update(cd1=0)).start()  # the store came back
+        d = fleet.emu._drain(["cd0", "cd1"], timeout_s=20.0)
+    finally:
+        fleet.close()
+    assert d["complete"] and d["buffered_left"] == 0 and 1.5 <= d["wall_s"] < 20.0
+    assert d["cds"] == ["cd0", "cd1"]
+    assert "buffered 7" in capsys.readouterr().err  # the progress line
+
+
+def test_the_drain_gives_up_after_its_bound_and_says_what_is_left(tmp_path: Path) -> None:
+    fleet = Fleet(tmp_path / "em", {"cd0": 3, "cd1": 0})
+    try:
+        d = fleet.emu._drain(["cd0", "cd1"], timeout_s=1.0)
+    finally:
+        fleet.close()
+    assert not d["complete"] and d["buffered_left"] == 3 and d["by_cd"]["cd0"]["buffered"] == 3
+    assert 1.0 <= d["wall_s"] < 5.0
