@@ -148,10 +148,29 @@ class CoordinatorProcess:
     def stop(self) -> None:
         self._stop.set()
 
+    def _buffered_sessions(self) -> list[BufferedStore]:
+        return [s for s in {id(self.store): self.store, id(self.tracker_store): self.tracker_store}.values()
+                if isinstance(s, BufferedStore)]
+
     def _buffered(self) -> int:
         """Writes waiting in the BufferedStore sessions (the store is or was unreachable)."""
-        return sum(s.pending for s in {id(self.store): self.store, id(self.tracker_store): self.tracker_store}
-                   .values() if isinstance(s, BufferedStore))
+        return sum(s.pending for s in self._buffered_sessions())
+
+    def flush_buffered(self) -> int:
+        """Replay buffered writes once (at the sessions' own retry pace); returns how many still wait.
+
+        A BufferedStore replays only when it is next used; once the SDs are done the writer
+        session is not, so without this its backlog would wait for the shutdown drain.
+        """
+        left = 0
+        for s in self._buffered_sessions():
+            if s.pending:
+                try:
+                    left += s.flush()
+                except Exception as exc:  # keep serving; the status shows what still waits
+                    log.warning("%s: flushing buffered store writes failed: %s", self.cfg.c_id, exc)
+                    left += s.pending
+        return left
 
     def _fly_to_hover(self) -> Any:
         """Take off and loiter at the hover point (§4.2) through the CD's own MAVLink vehicle."""
@@ -229,6 +248,7 @@ class CoordinatorProcess:
                 signal.signal(sig, lambda *_: self._stop.set())
         members: tuple[str, ...] = ()
         while not self._stop.wait(1.0):
+            self.flush_buffered()
             if flight is not None and self.member is not None and self.cfg.base_station:
                 members = self._follow_hover_plan(flight, members)
             if self.cfg.status_file:

@@ -40,6 +40,8 @@ FLEETS: dict[str, tuple[int, int]] = {"small": (3, 10), "medium": (5, 20), "larg
 IMAGES_DIR = Path(__file__).with_name("images")
 # Paradise's exits are 10-20 km walks from the 08:30 perimeter (3-4 h at 1.5 m/s).
 MAX_WALK_S = 4 * 3600.0
+# After the fleet time: how long (wall s) to wait for every live CD's buffered writes and queues.
+DRAIN_WALL_S = 60.0
 
 
 class EmulationError(AeroResQError):
@@ -118,6 +120,7 @@ class Emulation:
         self.timeline: Any = None  # sitl.timeline.emulate.TimelineRun with --timeline
         self.faults: Any = None    # sitl.emulate.faults.FaultRun with --fault / --scenario
         self.iotdb_database = str(cfg.extra.get("iotdb_database") or f"emu_{int(time.time() * 1000):x}")
+        self.drain: dict[str, Any] | None = None  # report.json's "drain" (Emulation._drain)
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
@@ -301,6 +304,8 @@ class Emulation:
                                                clock=clock, t0_s=t_fleet0, out=self.out, start=perimeter,
                                                tls=FleetTLS.load(certs, "bs") if certs else None)
             self._monitor(clock, t_fleet0, cd_ids, [f"sdp{g}" for g in range(len(groups))])
+            # Count nothing as lost while a live CD still holds it in a buffer or a queue.
+            self.drain = self._drain(cd_ids, timeout_s=float(cfg.extra.get("drain_wall_s", DRAIN_WALL_S)))
             if self.timeline is not None:
                 self.timeline.stop()
             if self.faults is not None:
@@ -328,9 +333,11 @@ class Emulation:
         report = build_report(out=self.out, cfg={**asdict(cfg), "iotdb_database": self.iotdb_database}, cd_ids=cd_ids, sd_ids=sd_ids,
                               store_uris={cd: self._store_uri(cd) for cd in cd_ids}, plan=plan,
                               perimeter=perimeter, wall_s=wall_s)
+        if self.drain is not None:
+            report["drain"] = self.drain
         if self.timeline is not None:
             report["moving_fire"] = self.timeline.summary()
-            (self.out / "report.json").write_text(json.dumps(report, indent=1))
+        (self.out / "report.json").write_text(json.dumps(report, indent=1))
         if self.faults is not None:
             report = self.faults.report(report, out=self.out, cd_ids=cd_ids,
                                         store_uris={cd: self._store_uri(cd) for cd in cd_ids})
@@ -377,6 +384,49 @@ class Emulation:
                 break
         if tty:
             print(file=sys.stderr)
+
+    def _drain(self, cd_ids: list[str], *, timeout_s: float) -> dict[str, Any]:
+        """Wait (up to ``timeout_s`` of wall time) until every live CD reports no buffered store
+        write and idle queues, in a status it wrote after the wait began; returns report.json's
+        ``drain``.
+
+        Killed CDs are left out: what they held is recovered by failover, not drained.
+        """
+        killed = self.faults.killed if self.faults is not None else set()
+        live = [c for c in cd_ids if c not in killed and self.procs[c].poll() is None]
+        status_dir = self.out / "status"
+        t0, t0_host = time.monotonic(), time.time()
+        last_print = -1.0
+        by_cd: dict[str, dict[str, Any]] = {}
+        done = False
+        while True:
+            by_cd = {}
+            for c in live:
+                st = _read_json(status_dir / f"{c}.json") or {}
+                by_cd[c] = {"buffered": int(st.get("buffered", 0)),
+                            "queued": int(st.get("pending_q", 0)) + int(st.get("active_q", 0)),
+                            "idle": bool(st.get("idle")),
+                            "fresh": float(st.get("t_wall_s", 0.0)) >= t0_host,
+                            "exited": self.procs[c].poll() is not None}
+            done = all(d["exited"] or (d["fresh"] and d["idle"] and d["buffered"] == 0 and d["queued"] == 0)
+                       for d in by_cd.values())
+            elapsed = time.monotonic() - t0
+            buffered = sum(d["buffered"] for d in by_cd.values())
+            queued = sum(d["queued"] for d in by_cd.values())
+            if (buffered or queued) and (done or elapsed - last_print >= 1.0 or elapsed >= timeout_s):
+                last_print = elapsed
+                print(f"drain {elapsed:5.1f}s/{timeout_s:.0f}s  buffered {buffered}  queued {queued}  "
+                      f"on {sum(1 for d in by_cd.values() if d['buffered'] or d['queued'])} of {len(live)} CDs",
+                      file=sys.stderr, flush=True)
+            if done or elapsed >= timeout_s:
+                break
+            time.sleep(0.2)
+        if not done:
+            log.warning("drain: %d buffered writes and %d queued requests still on the CDs after %.0f s",
+                        buffered, queued, timeout_s)
+        return {"wall_s": round(time.monotonic() - t0, 3), "complete": done, "timeout_s": timeout_s,
+                "buffered_left": buffered, "queued_left": queued, "cds": live,
+                "by_cd": {c: {k: d[k] for k in ("buffered", "queued", "idle")} for c, d in by_cd.items()}}
 
     def _kill9(self, *, cd_name: str, sd_proc: dict[str, str]) -> None:
         """``kill -9`` the process group hosting drone ``cd_name`` (a CD, or an SD's process)."""

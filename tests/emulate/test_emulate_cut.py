@@ -7,9 +7,11 @@ be declared lost by the heartbeat rule *while the cut lasts*, and evicted once i
 
 from __future__ import annotations
 
+import json
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
+from pathlib import Path
 
 import grpc
 import pytest
@@ -23,9 +25,12 @@ from companion.fleet.grpc_adapter import (
 from companion.fleet.heartbeat import HeartbeatConfig, PeerUnreachable, SdBeat, SdBeatReply
 from companion.fleet.local import LocalEndpoint, LocalFleet
 from companion.fleet.membership import CdLoss, CoordinatorNode, SdLoss, SdMonitor
+from companion.store import open_store
+from companion.store.base import RequestStatus, StaleOwner
 from missions.clock import SystemClock, VirtualClock
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import bind, make_server
+from sitl.emulate.run import EmulateConfig, run_emulation
 from sitl.scenarios.netcut import CutFabric
 
 SPEEDUP = 20.0
@@ -162,3 +167,45 @@ def test_a_cut_cd_reports_none_of_its_service_drones_lost_during_the_cut_or_afte
     fleet.network.kill("sd4")
     step(5)
     assert [(lo.sd_id, lo.reported_by != cut) for lo in sd_losses] == [("sd4", True)]
+
+
+@pytest.mark.slow
+def test_emulation_cut_client_is_detected_its_requests_moved_and_it_is_fenced_after_heal(tmp_path: Path) -> None:
+    out = tmp_path / "em"
+    # SMALL fleet, one shared SQLite store; 10 s beats (3 misses); the client cut 40 s -> 140 s.
+    cfg = EmulateConfig(fire="paradise", at="07:45", fleet="small", duration_s=150.0, max_time_s=200.0,
+                        speedup=10.0, ignore_energy=True, out=str(out), heartbeat_interval_s=10.0,
+                        faults=["cut:client@40+100"])
+    report = run_emulation(cfg)
+    (fail,) = report["failures"]
+    cut = fail["drone"]
+    assert fail["kind"] == "cut" and cut in ("cd0", "cd1", "cd2")
+    # Declared lost by the heartbeat rule while it was still cut off (3 x 10 s of silence).
+    assert fail["detected_after_s"] is not None and fail["detected_after_s"] < 100.0
+    assert fail["reassigned"] > 0 and fail["lost"] == 0 and report["requests"]["lost"] == 0
+    fo = report["failover"]
+    # Only the cut CD was reported lost: it did not report its SDs (it could not hear them) on heal.
+    assert set(fo["detections"]) == {cut}
+    assert fo["duplicated_rows"] == 0 and fo["moved"] == fail["reassigned"]
+    assert fo["moved_not_on_one_survivor"] == 0 and fo["processed_by_more_than_one_cd"] == 0
+    assert fo["moved_processed_by_other_than_owner"] == 0
+    survivors = {"cd0", "cd1", "cd2"} - {cut}
+    status = {c: json.loads((out / "status" / f"{c}.json").read_text()) for c in ("cd0", "cd1", "cd2")}
+    assert status[cut]["fleet_role"] == "evicted"
+    assert {status[c]["heartbeat_client"] for c in survivors} <= survivors
+    # Fenced: every moved request sits on a survivor under a newer epoch than the one the cut CD
+    # held (0), so whatever it still writes for them is refused.
+    moved = {rid for c in survivors for r in status[c]["recoveries"] if r["lost_cd"] == cut for rid in r["r_ids"]}
+    assert len(moved) == fail["reassigned"]
+    store = open_store(f"sqlite:{out / 'store' / 'fleet.sqlite'}")
+    try:
+        for rid in sorted(moved):
+            req = store.get(rid)
+            assert req is not None and req.c_id_p in survivors and req.epoch > 0
+            with pytest.raises(StaleOwner):
+                store.update_progress(rid, lambda_f=req.lambda_d, t_f_s=req.t_f_s or 0.0, ind=0,
+                                      status=RequestStatus.ACTIVE, epoch=0)
+    finally:
+        store.close()
+    # The end-of-run drain found nothing held back on the live CDs.
+    assert report["drain"]["complete"] and report["drain"]["buffered_left"] == 0
