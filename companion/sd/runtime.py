@@ -137,6 +137,9 @@ class ServiceDroneProcess:
             s = {k: v for k, v in d.stats.__dict__.items() if k not in ("detect_ms", "acked_r_ids")}
             s["assigned"] = self.assigned[sd_id].is_set()
             s["position"] = None if tel is None else [tel.lat_deg, tel.lon_deg, tel.alt_m]
+            # The mission item being flown (MISSION_CURRENT): the base station re-partitions
+            # only what lies ahead of it after an SD loss.
+            s["mission_seq"] = None if tel is None or not s["assigned"] else int(tel.mission_seq)
             out["drones"][sd_id] = s
         return out
 

@@ -199,8 +199,10 @@ class FaultRun:
                 with contextlib.suppress(OSError, ValueError):
                     for sd, s in json.loads(p.read_text()).get("drones", {}).items():
                         pos = s.get("position")
-                        # No mission seq in the SD status: the whole remaining mission is re-partitioned.
-                        out[sd] = ((float(pos[0]), float(pos[1])) if pos else None, None)
+                        seq = s.get("mission_seq")
+                        # Only what lies ahead of the current item is re-partitioned.
+                        out[sd] = ((float(pos[0]), float(pos[1])) if pos else None,
+                                   int(seq) if seq is not None and int(seq) > 0 else None)
             return out
 
         base = plan.base_latlon or next(iter(plan.cd_hover.values()))
