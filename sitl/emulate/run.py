@@ -121,6 +121,7 @@ class Emulation:
         self.faults: Any = None    # sitl.emulate.faults.FaultRun with --fault / --scenario
         self.iotdb_database = str(cfg.extra.get("iotdb_database") or f"emu_{int(time.time() * 1000):x}")
         self.drain: dict[str, Any] | None = None  # report.json's "drain" (Emulation._drain)
+        self._sds_stopping = False  # the run is ending: an SD going silent now is not a loss
 
     # ------------------------------------------------------------------ processes
     def _spawn(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
@@ -289,7 +290,8 @@ class Emulation:
             t_fleet0 = clock.monotonic()
             if self.faults is not None:
                 sd_proc = {sd: f"sdp{g}" for g, ids in enumerate(groups) for sd in ids}
-                self.faults.finished = lambda d: d in sd_proc and self.procs[sd_proc[d]].poll() is not None
+                self.faults.finished = lambda d: d in sd_proc and (
+                    self._sds_stopping or self.procs[sd_proc[d]].poll() is not None)
                 self.faults.start(plan=plan, sd_targets={sd: f"127.0.0.1:{p}" for sd, p in sd_ports.items()},
                                   kill_process=lambda d: self._kill9(cd_name=d, sd_proc=sd_proc),
                                   sitl=self.sitl, vehicle_index={**{sd: i for i, sd in enumerate(sd_ids)},
@@ -305,6 +307,8 @@ class Emulation:
                                                tls=FleetTLS.load(certs, "bs") if certs else None)
             self._monitor(clock, t_fleet0, cd_ids, [f"sdp{g}" for g in range(len(groups))])
             # Count nothing as lost while a live CD still holds it in a buffer or a queue.
+            # Producers first: SDs still surveying (the fleet time ran out) would keep the queues busy.
+            self._stop_sds([f"sdp{g}" for g in range(len(groups))])
             self.drain = self._drain(cd_ids, timeout_s=float(cfg.extra.get("drain_wall_s", DRAIN_WALL_S)))
             if self.timeline is not None:
                 self.timeline.stop()
@@ -385,12 +389,29 @@ class Emulation:
         if tty:
             print(file=sys.stderr)
 
+    def _stop_sds(self, names: list[str], *, timeout_s: float = 30.0) -> None:
+        """SIGTERM the SD processes still running (they write their stats on the way out)."""
+        self._sds_stopping = True
+        running = [self.procs[n] for n in names if self.procs[n].poll() is None]
+        for p in running:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(p.pid, signal.SIGTERM)
+        deadline = time.monotonic() + timeout_s
+        for p in running:
+            try:
+                p.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                log.warning("SD process %s did not stop within %.0f s", p.pid, timeout_s)
+
     def _drain(self, cd_ids: list[str], *, timeout_s: float) -> dict[str, Any]:
         """Wait (up to ``timeout_s`` of wall time) until every live CD reports no buffered store
         write and idle queues, in a status it wrote after the wait began; returns report.json's
         ``drain``.
 
-        Killed CDs are left out: what they held is recovered by failover, not drained.
+        Killed CDs are left out: what they held is recovered by failover, not drained. So are
+        the queues (not the buffered writes) of CDs the fleet evicted (a healed network cut):
+        the requests in them were moved to survivors, whose store rows refuse the evicted CD's
+        writes (``StaleOwner``); they are reported as ``evicted_queued``.
         """
         killed = self.faults.killed if self.faults is not None else set()
         live = [c for c in cd_ids if c not in killed and self.procs[c].poll() is None]
@@ -406,9 +427,11 @@ class Emulation:
                 by_cd[c] = {"buffered": int(st.get("buffered", 0)),
                             "queued": int(st.get("pending_q", 0)) + int(st.get("active_q", 0)),
                             "idle": bool(st.get("idle")),
+                            "evicted": st.get("fleet_role") == "evicted",
                             "fresh": float(st.get("t_wall_s", 0.0)) >= t0_host,
                             "exited": self.procs[c].poll() is not None}
-            done = all(d["exited"] or (d["fresh"] and d["idle"] and d["buffered"] == 0 and d["queued"] == 0)
+            done = all(d["exited"] or (d["fresh"] and d["buffered"] == 0
+                                       and (d["evicted"] or (d["idle"] and d["queued"] == 0)))
                        for d in by_cd.values())
             elapsed = time.monotonic() - t0
             buffered = sum(d["buffered"] for d in by_cd.values())
@@ -424,9 +447,11 @@ class Emulation:
         if not done:
             log.warning("drain: %d buffered writes and %d queued requests still on the CDs after %.0f s",
                         buffered, queued, timeout_s)
+        evicted_queued = sum(d["queued"] for d in by_cd.values() if d["evicted"])
         return {"wall_s": round(time.monotonic() - t0, 3), "complete": done, "timeout_s": timeout_s,
-                "buffered_left": buffered, "queued_left": queued, "cds": live,
-                "by_cd": {c: {k: d[k] for k in ("buffered", "queued", "idle")} for c, d in by_cd.items()}}
+                "buffered_left": buffered, "queued_left": queued - evicted_queued,
+                "evicted_queued": evicted_queued, "cds": live,
+                "by_cd": {c: {k: d[k] for k in ("buffered", "queued", "idle", "evicted")} for c, d in by_cd.items()}}
 
     def _kill9(self, *, cd_name: str, sd_proc: dict[str, str]) -> None:
         """``kill -9`` the process group hosting drone ``cd_name`` (a CD, or an SD's process)."""

@@ -63,10 +63,11 @@ def test_without_a_scenario_the_commands_keep_their_defaults() -> None:
 class Fleet:
     """Two live CD processes (they only sleep) whose status files a thread rewrites, as CDs do each second."""
 
-    def __init__(self, out: Path, buffered: dict[str, int]) -> None:
+    def __init__(self, out: Path, buffered: dict[str, int], extra: dict[str, dict[str, Any]] | None = None) -> None:
         self.emu = Emulation(EmulateConfig(out=str(out)))
         (out / "status").mkdir(parents=True)
         self.buffered = dict(buffered)
+        self.extra = extra or {}
         for c in buffered:
             self.emu.procs[c] = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
         self._stop = threading.Event()
@@ -77,7 +78,7 @@ class Fleet:
         while not self._stop.is_set():
             for c, n in list(self.buffered.items()):
                 st: dict[str, Any] = {"c_id": c, "t_wall_s": time.time(), "buffered": n, "pending_q": 0,
-                                      "active_q": 0, "idle": True}
+                                      "active_q": 0, "idle": True, **self.extra.get(c, {})}
                 p = self.emu.out / "status" / f"{c}.json"
                 p.with_suffix(".tmp").write_text(json.dumps(st))
                 p.with_suffix(".tmp").replace(p)
@@ -112,3 +113,15 @@ def test_the_drain_gives_up_after_its_bound_and_says_what_is_left(tmp_path: Path
         fleet.close()
     assert not d["complete"] and d["buffered_left"] == 3 and d["by_cd"]["cd0"]["buffered"] == 3
     assert 1.0 <= d["wall_s"] < 5.0
+
+
+def test_the_drain_does_not_wait_on_the_queue_of_an_evicted_cd(tmp_path: Path) -> None:
+    # A healed, evicted CD whose queued requests were moved: the store refuses its writes for them.
+    fleet = Fleet(tmp_path / "em", {"cd0": 0, "cd1": 0},
+                  extra={"cd1": {"fleet_role": "evicted", "active_q": 4, "idle": False}})
+    try:
+        d = fleet.emu._drain(["cd0", "cd1"], timeout_s=10.0)
+    finally:
+        fleet.close()
+    assert d["complete"] and d["wall_s"] < 10.0
+    assert d["evicted_queued"] == 4 and d["queued_left"] == 0 and d["by_cd"]["cd1"]["evicted"]
