@@ -56,6 +56,9 @@ class HeartbeatConfig:
     interval_s : seconds between beats (the paper: 30 s; emulation: faster).
     miss_count : consecutive missed beats before a peer is declared lost.
     rpc_timeout_s : how long one beat waits for its answer; defaults to half an interval.
+
+    All three are in seconds of the node's clock (fleet time, sped up in an emulation);
+    a transport on real sockets converts its deadlines (``grpc_adapter.wall_timeout_s``).
     """
 
     interval_s: float = PAPER_INTERVAL_S
