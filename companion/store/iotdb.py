@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import builtins
 import contextlib
+import json
 import logging
 import re
 import threading
@@ -76,8 +77,13 @@ PROGRESS_FIELDS: list[tuple[str, int]] = [
 ]
 OWNER_FIELDS: list[tuple[str, int]] = [
     ("r_id", _STRING), ("epoch", _INT64), ("c_id_p", _STRING), ("kind", _STRING),
-    ("status", _STRING), ("len_m", _DOUBLE), ("at_ms", _INT64),
+    ("status", _STRING), ("len_m", _DOUBLE), ("at_ms", _INT64), ("batch", _TEXT),
 ]
+# A move's rows are bulk rows: r_id '*' and the requests as JSON in ``batch``
+# (carry: [[r_id, status, len_m], ...]; moved: [[r_id, new c_id_p], ...]).
+BULK = "*"
+# reassign_many reuses a read of the hinted device this recent instead of reading it again.
+_FENCE_REUSE_S = 0.25
 _SQL_TYPE = {_INT32: "INT32", _INT64: "INT64", _DOUBLE: "DOUBLE", _TEXT: "TEXT",
              _STRING: "STRING"}
 # The owner log's row kinds, and how a reader ranks rows of one epoch (own > carry).
@@ -251,9 +257,12 @@ class IoTDBRequestStore:
         self.writer = uuid.uuid4().hex[:12]
         self._owners: dict[str, Owner] = {}
         self._skew_ms = round(clock_skew_s * 1000)
-        # cd -> {(writer, time_ms): row}, and the newest row time seen there.
-        self._dev_rows: dict[str, dict[tuple[str, int], OwnerRow]] = {}
+        # The newest row time seen in each CD's devices.
+        # cd -> r_id -> {(writer, time_ms): row}, and each device's rows reduced.
+        self._dev_rows: dict[str, dict[str, dict[tuple[str, int], OwnerRow]]] = {}
+        self._dev_owners: dict[str, dict[str, Owner]] = {}
         self._dev_seen_ms: dict[str, int] = {}
+        self._dev_read_s: dict[str, float] = {}  # monotonic time of the last read of each CD
         self._closed = False
         if not lazy:
             self._run(lambda s: None)
@@ -366,15 +375,31 @@ class IoTDBRequestStore:
 
     # -- the owner log ------------------------------------------------------------------------
 
-    _OWNER_COLS = "cd, r_id, epoch, c_id_p, kind, status, len_m, time, at_ms, writer"
+    _OWNER_COLS = "cd, r_id, epoch, c_id_p, kind, status, len_m, time, at_ms, writer, batch"
 
-    def _owner_rows(self, s: Any, where: str) -> list[tuple[str, OwnerRow]]:
-        """(writer, row) pairs."""
-        rows = self._query(s, f"SELECT {self._OWNER_COLS} FROM request_owner {where}")
-        return [(str(w), OwnerRow(str(cd), str(r), int(e), str(c), str(k), None if st is None else str(st),
-                                  None if ln is None else float(ln), _time_ms(t),
-                                  None if at is None else int(at)))
-                for cd, r, e, c, k, st, ln, t, at, w in rows]
+    def _owner_rows(self, s: Any, where: str,
+                    wanted: set[str] | None = None) -> list[tuple[str, OwnerRow]]:
+        """(writer, row) pairs; bulk rows come back expanded, one row per request."""
+        out: list[tuple[str, OwnerRow]] = []
+        for cd, r, e, c, k, st, ln, t, at, w, batch in self._query(
+                s, f"SELECT {self._OWNER_COLS} FROM request_owner {where}"):
+            t_ms, at_i = _time_ms(t), None if at is None else int(at)
+            if str(r) != BULK:
+                out.append((str(w), OwnerRow(str(cd), str(r), int(e), str(c), str(k),
+                                             None if st is None else str(st),
+                                             None if ln is None else float(ln), t_ms, at_i)))
+                continue
+            for item in json.loads(batch or "[]"):
+                r_id = str(item[0])
+                if wanted is not None and r_id not in wanted:
+                    continue
+                if k == CARRY:
+                    row = OwnerRow(str(cd), r_id, int(e), str(c), CARRY, item[1],
+                                   None if item[2] is None else float(item[2]), t_ms, at_i)
+                else:
+                    row = OwnerRow(str(cd), r_id, int(e), str(item[1]), MOVED, None, None, t_ms, at_i)
+                out.append((str(w), row))
+        return out
 
     def _remember(self, owners: Mapping[str, Owner]) -> None:
         """Merge read ownership into the cache (a newer epoch wins; a marker keeps what is known)."""
@@ -387,14 +412,19 @@ class IoTDBRequestStore:
 
     def _owners_of(self, s: Any, r_ids: Iterable[str] | None) -> dict[str, Owner]:
         """Authoritative ownership of ``r_ids`` (None: every request); refreshes the cache."""
-        where = "" if r_ids is None else self._where_ids(r_ids)
-        if where == "WHERE r_id IN ()":
-            return {}
-        owners = reduce_owner_rows(row for _, row in self._owner_rows(s, where))
+        if r_ids is None:
+            rows = self._owner_rows(s, "")
+        else:
+            wanted = set(r_ids)
+            if not wanted:
+                return {}
+            rows = self._owner_rows(s, f"{self._where_ids(wanted)} OR r_id = '{BULK}'", wanted)
+        owners = reduce_owner_rows(row for _, row in rows)
         self._remember(owners)
         return owners
 
-    def _scan_devices(self, s: Any, cds: Iterable[str]) -> dict[str, dict[str, Owner]]:
+    def _scan_devices(self, s: Any, cds: Iterable[str],
+                      max_age_s: float = 0.0) -> dict[str, dict[str, Owner]]:
         """The owner log of some CDs' devices, reduced per CD: what each owns or lost, and when.
 
         Rows are cached per CD, so a device read before is re-read only from ``clock_skew_s``
@@ -403,30 +433,44 @@ class IoTDBRequestStore:
         cds = sorted(set(cds))
         if not cds:
             return {}
-        known = [cd for cd in cds if cd in self._dev_rows]
-        fresh = [cd for cd in cds if cd not in self._dev_rows]
+        now_s = time.monotonic()
+        stale = [cd for cd in cds if now_s - self._dev_read_s.get(cd, float("-inf")) > max_age_s]
+        known = [cd for cd in stale if cd in self._dev_rows]
+        fresh = [cd for cd in stale if cd not in self._dev_rows]
         clauses = []
         if fresh:
             clauses.append(f"cd IN ({', '.join(_quote(c) for c in fresh)})")
         if known:
             since = min(self._dev_seen_ms[cd] for cd in known) - self._skew_ms
             clauses.append(f"(cd IN ({', '.join(_quote(c) for c in known)}) AND time >= {since})")
-        for writer, row in self._owner_rows(s, "WHERE " + " OR ".join(clauses)):
-            self._dev_rows.setdefault(row.cd, {})[(writer, row.time_ms)] = row
+        touched: dict[str, set[str]] = {}
+        for writer, row in (self._owner_rows(s, "WHERE " + " OR ".join(clauses)) if clauses else []):
+            rows = self._dev_rows.setdefault(row.cd, {}).setdefault(row.r_id, {})
+            key = (writer, row.time_ms)
+            if rows.get(key) != row:
+                rows[key] = row
+                touched.setdefault(row.cd, set()).add(row.r_id)
             # Rows written ahead of the clock (a move's) must not push the re-read window past
             # rows still in flight: the window follows this client's clock too.
             self._dev_seen_ms[row.cd] = max(self._dev_seen_ms.get(row.cd, 0),
                                             min(row.time_ms, _ms(time.time())))
+        for cd in stale:
+            self._dev_read_s[cd] = now_s
         out = {}
         for cd in cds:
             self._dev_rows.setdefault(cd, {})
             self._dev_seen_ms.setdefault(cd, 0)
-            out[cd] = reduce_owner_rows(self._dev_rows[cd].values())
-            self._remember(out[cd])
+            owners = self._dev_owners.setdefault(cd, {})
+            # Re-reduce only the requests with new rows: the rest of the device is unchanged.
+            ids = touched.get(cd, set())
+            changed = reduce_owner_rows(r for r_id in ids for r in self._dev_rows[cd][r_id].values())
+            owners.update(changed)
+            self._remember(changed)
+            out[cd] = owners
         return out
 
-    def _device_owners(self, s: Any, cd: str) -> dict[str, Owner]:
-        return self._scan_devices(s, [cd])[cd]
+    def _device_owners(self, s: Any, cd: str, max_age_s: float = 0.0) -> dict[str, Owner]:
+        return self._scan_devices(s, [cd], max_age_s)[cd]
 
     def _fence(self, s: Any, r_ids: Sequence[str]) -> dict[str, Owner]:
         """Current ownership of ``r_ids`` for a fenced write: the cache, checked for moves."""
@@ -440,7 +484,7 @@ class IoTDBRequestStore:
     def _own_row(self, r_id: str, cd: str, epoch: int, status: RequestStatus,
                  len_m: float) -> tuple[str, str, int, list[Any]]:
         return (cd, self.writer, self._next_ms(),
-                [r_id, int(epoch), cd, OWN, status.value, float(len_m), None])
+                [r_id, int(epoch), cd, OWN, status.value, float(len_m), None, None])
 
     # -- request state ------------------------------------------------------------------------
 
@@ -572,7 +616,7 @@ class IoTDBRequestStore:
                 if cur is not None and (cur.c_id_p != req.c_id_p or cur.epoch != req.epoch):
                     # A put that changes the owner is a move: mark it in the old owner's device.
                     own.append((cur.c_id_p, self.writer, self._next_ms(),
-                                [req.r_id, int(req.epoch), req.c_id_p, MOVED, None, None, now]))
+                                [req.r_id, int(req.epoch), req.c_id_p, MOVED, None, None, now, None]))
                     if req.epoch > cur.epoch:
                         moves[req.epoch] = now
                 fresh[req.r_id] = Owner(req.r_id, req.c_id_p, req.epoch, req.status, req.len_m, moves)
@@ -642,7 +686,10 @@ class IoTDBRequestStore:
         def op(s: Any) -> None:
             cur: dict[str, Owner] = {}
             if from_c_id_p is not None:
-                cur = {r: o for r, o in self._device_owners(s, from_c_id_p).items()
+                # A read of the lost CD's devices from the last instant (the failover's own
+                # listing) is fresh enough: a competing move can only carry a higher epoch,
+                # and readers take the highest, so skipping the re-read cannot undo it.
+                cur = {r: o for r, o in self._device_owners(s, from_c_id_p, _FENCE_REUSE_S).items()
                        if r in targets and o.c_id_p == from_c_id_p}
             rest = [r for r in targets if r not in cur]
             if rest:
@@ -654,17 +701,22 @@ class IoTDBRequestStore:
                     raise UnknownRequest(r_id)
                 if reassign_action(r_id, o.epoch, o.c_id_p, new_c_id_p=cd, epoch=epoch):
                     moved.append((o, cd))
-            times = iter(self._batch_times(2 * len(moved)))
-            at_ms = _ms(time.time())
-            rows = []
+            # One bulk row per new owner (carry) and per old owner (moved markers).
+            carry: dict[str, list[list[Any]]] = {}
+            marks: dict[str, list[list[Any]]] = {}
             for o, cd in moved:
-                t_carry, t_mark = next(times), next(times)
-                rows.append((cd, self.writer + "-m", t_carry,
-                             [o.r_id, int(epoch), cd, CARRY, None if o.status is None else o.status.value,
-                              float(o.len_m), at_ms]))
+                carry.setdefault(cd, []).append(
+                    [o.r_id, None if o.status is None else o.status.value, float(o.len_m)])
                 if o.c_id_p != cd:
-                    rows.append((o.c_id_p, self.writer + "-m", t_mark,
-                                 [o.r_id, int(epoch), cd, MOVED, None, None, at_ms]))
+                    marks.setdefault(o.c_id_p, []).append([o.r_id, cd])
+            at_ms = _ms(time.time())
+            times = iter(self._batch_times(len(carry) + len(marks)))
+            rows = [(cd, self.writer + "-m", next(times),
+                     [BULK, int(epoch), cd, CARRY, None, None, at_ms, json.dumps(items)])
+                    for cd, items in sorted(carry.items())]
+            rows += [(cd, self.writer + "-m", next(times),
+                      [BULK, int(epoch), BULK, MOVED, None, None, at_ms, json.dumps(items)])
+                     for cd, items in sorted(marks.items())]
             self._insert(s, "request_owner", OWNER_FIELDS, rows)
             for o, cd in moved:
                 self._owners[o.r_id] = Owner(o.r_id, cd, epoch, o.status, o.len_m,
@@ -728,7 +780,9 @@ class IoTDBRequestStore:
         self._schema_ready = False
         self._owners.clear()
         self._dev_rows.clear()
+        self._dev_owners.clear()
         self._dev_seen_ms.clear()
+        self._dev_read_s.clear()
         with self._lock:
             self._drop_session()
 
