@@ -121,6 +121,7 @@ class CoordinatorStats:
     processed: int = 0
     walk_updates: int = 0
     store_retries: int = 0
+    moved_away: int = 0  # writes refused because the request was moved (this CD was declared lost)
 
 
 _STOP = object()
@@ -263,6 +264,8 @@ class Coordinator:
             try:
                 self.store.put(req)
                 return
+            except StaleOwner:
+                raise  # moved to another CD meanwhile: retrying cannot succeed
             except StoreError as exc:
                 # Keep it and retry: an accepted request is never dropped while the store is down.
                 with self._lock:
@@ -276,7 +279,16 @@ class Coordinator:
     def store_one(self, req: Request) -> None:
         stamp(req.stamps, "store_start")
         req.t_e_s = self.clock.wall()
-        self._put_with_retry(req)
+        try:
+            self._put_with_retry(req)
+        except StaleOwner as exc:
+            # This CD was declared lost and the request moved: its new owner routes it.
+            with self._lock:
+                self._inflight.pop(req.r_id, None)
+                self.stats.moved_away += 1
+            log.info("%s: %s was moved to another coordinator; dropping our copy (%s)", self.c_id, req.r_id, exc)
+            self.events.write("moved_away", r_id=req.r_id, c_id=self.c_id)
+            return
         stamp(req.stamps, "stored")
         with self._lock:
             self._inflight.pop(req.r_id, None)

@@ -235,3 +235,22 @@ def test_a_taken_request_is_in_the_store_before_the_sd_hears_taken(tmp_path: Pat
     assert accepted == [res.r_id] and unknown == []
     assert heir.pending.get_nowait().r_id == res.r_id
     assert store.get(res.r_id).c_id_p == "cd1"  # type: ignore[union-attr]
+
+
+def test_a_cd_whose_request_was_moved_drops_its_copy_instead_of_retrying(tmp_path: Path) -> None:
+    from companion.store.sqlite import SQLiteRequestStore
+
+    store = SQLiteRequestStore(tmp_path / "cd.sqlite")
+    cd = Coordinator(c_id="cd0", planner=None, store=store, clock=VirtualClock())  # type: ignore[arg-type]
+    res = cd.submit(s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62)
+    routed = store.get(res.r_id)
+    assert routed is not None
+    # cd0 was declared lost while it routed: the client moved the request to cd1.
+    store.reassign([res.r_id], new_c_id_p="cd1", epoch=5)
+    routed = routed.copy(status=RequestStatus.ACTIVE, lambda_esc=[(39.76, -121.62), (39.75, -121.61)],
+                         len_m=1400.0, lambda_f=(39.76, -121.62))
+    cd.store_one(routed)  # returns: a write the store can never take is not retried
+    assert cd.stats.moved_away == 1 and cd.stats.stored == 0 and cd.stats.store_retries == 0
+    got = store.get(res.r_id)
+    assert got is not None and (got.c_id_p, got.epoch, got.status) == ("cd1", 5, RequestStatus.PENDING)
+    store.close()
