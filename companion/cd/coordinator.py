@@ -179,6 +179,8 @@ class Coordinator:
         self._tracker_stop = threading.Event()
         self._started = False
         self.on_stored: Callable[[Request], None] | None = None
+        # Set by the fleet: a reason not to take new requests (declared lost), or None.
+        self.refuse_reason: Callable[[], str | None] | None = None
 
     # ---- incoming handler -----------------------------------------------------------------
     def submit(self, *, s_id: str, t_d_s: float, lat_deg: float, lon_deg: float,
@@ -188,6 +190,10 @@ class Coordinator:
         stamp(st, "received")
         if self._stop.is_set():
             raise CoordinatorError(f"coordinator {self.c_id} is stopping; request from {s_id} not taken")
+        reason = self.refuse_reason() if self.refuse_reason is not None else None
+        if reason:
+            # The SD then tries the next CD: a request taken here would only be moved again.
+            raise CoordinatorError(f"coordinator {self.c_id} is not taking requests: {reason}")
         r_id = Request.new_id()
         earlier = self.dedup.check_and_add(r_id=r_id, t_d_s=t_d_s, lat_deg=lat_deg, lon_deg=lon_deg,
                                            detection_id=detection_id)

@@ -228,6 +228,10 @@ class CoordinatorProcess:
             base_station=self.cfg.base_station,
             config=HeartbeatConfig(interval_s=self.cfg.heartbeat_interval_s))
         member.attach(self.service)
+        from companion.fleet.election import Role
+
+        self.cd.refuse_reason = lambda: ("the fleet declared it lost" if member.node.role is Role.EVICTED
+                                         else None)
         self.member = member.start()
         log.info("%s joined the fleet: %d CDs, %d SDs", self.cfg.c_id, len(fleet["cds"]),
                  len(fleet.get("sds") or {}))

@@ -254,3 +254,19 @@ def test_a_cd_whose_request_was_moved_drops_its_copy_instead_of_retrying(tmp_pat
     got = store.get(res.r_id)
     assert got is not None and (got.c_id_p, got.epoch, got.status) == ("cd1", 5, RequestStatus.PENDING)
     store.close()
+
+
+def test_a_cd_declared_lost_refuses_new_requests_so_the_sd_tries_another(tmp_path: Path) -> None:
+    from companion.cd.coordinator import CoordinatorError
+    from companion.store.sqlite import SQLiteRequestStore
+
+    store = SQLiteRequestStore(tmp_path / "cd.sqlite")
+    cd = Coordinator(c_id="cd0", planner=None, store=store, clock=VirtualClock())  # type: ignore[arg-type]
+    evicted = {"now": False}
+    cd.refuse_reason = lambda: "the fleet declared it lost" if evicted["now"] else None
+    taken = cd.submit(s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62)
+    evicted["now"] = True
+    with pytest.raises(CoordinatorError, match="declared it lost"):
+        cd.submit(s_id="sd0", t_d_s=2.0, lat_deg=39.75, lon_deg=-121.61)
+    assert [r.r_id for r in store.list()] == [taken.r_id]  # nothing half-taken
+    store.close()
