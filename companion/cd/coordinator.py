@@ -26,6 +26,7 @@ from typing import IO, Any, Protocol
 
 from companion.cd.dedup import Deduplicator
 from companion.cd.walk import WALK_INTERVAL_S, EvacueePositionSource, GuidedWalk
+from companion.cd.writer import GroupWriter
 from companion.escape.route import EscapePlanner, NoEscapeRoute, OutsideGroundMap, SafeZone
 from companion.store.base import (
     ProgressUpdate,
@@ -179,6 +180,8 @@ class Coordinator:
         self._tracker_stop = threading.Event()
         self._started = False
         self.on_stored: Callable[[Request], None] | None = None
+        self.writer = GroupWriter(store, on_retry=self._count_retry,
+                                  stopping=lambda: self._stop.is_set() and self._tracker_stop.is_set())
         # Set by the fleet: a reason not to take new requests (declared lost), or None.
         self.refuse_reason: Callable[[], str | None] | None = None
 
@@ -263,61 +266,71 @@ class Coordinator:
                 out = item
             self.active.put(out)
 
-    # ---- store writer (one session) ---------------------------------------------------------
+    # ---- store writer (one session, group commit) --------------------------------------------
+    def _count_retry(self, exc: StoreError, delay_s: float) -> None:
+        # Kept and retried: an accepted request is never dropped while the store is down.
+        with self._lock:
+            self.stats.store_retries += 1
+        log.warning("%s: store put failed (%s); retrying in %.2fs", self.c_id, exc, delay_s)
+
     def _put_with_retry(self, req: Request) -> None:
-        delay_s = 0.05
-        while True:
-            try:
-                self.store.put(req)
-                return
-            except StaleOwner:
-                raise  # moved to another CD meanwhile: retrying cannot succeed
-            except StoreError as exc:
-                # Keep it and retry: an accepted request is never dropped while the store is down.
-                with self._lock:
-                    self.stats.store_retries += 1
-                log.warning("%s: store put failed (%s); retrying in %.2fs", self.c_id, exc, delay_s)
-                if self._stop.is_set() and self._tracker_stop.is_set():
-                    raise
-                time.sleep(delay_s)
-                delay_s = min(delay_s * 2, 2.0)
+        """Store ``req`` now (batched with concurrent puts); raises StaleOwner if it was moved."""
+        self.writer.put(req)
 
     def store_one(self, req: Request) -> None:
-        stamp(req.stamps, "store_start")
-        req.t_e_s = self.clock.wall()
-        try:
-            self._put_with_retry(req)
-        except StaleOwner as exc:
-            # This CD was declared lost and the request moved: its new owner routes it.
+        self.store_many([req])
+
+    def store_many(self, reqs: Sequence[Request]) -> None:
+        """Store routed requests in one batch, then account for each."""
+        for req in reqs:
+            stamp(req.stamps, "store_start")
+            req.t_e_s = self.clock.wall()
+        errors = self.writer.put_all(reqs)
+        for req, err in zip(reqs, errors, strict=True):
+            if isinstance(err, StaleOwner):
+                # This CD was declared lost and the request moved: its new owner routes it.
+                with self._lock:
+                    self._inflight.pop(req.r_id, None)
+                    self.stats.moved_away += 1
+                log.info("%s: %s was moved to another coordinator; dropping our copy (%s)",
+                         self.c_id, req.r_id, err)
+                self.events.write("moved_away", r_id=req.r_id, c_id=self.c_id)
+                continue
+            if err is not None:
+                log.error("%s: store writer gave up on %s: %s", self.c_id, req.r_id, err)
+                continue
+            stamp(req.stamps, "stored")
             with self._lock:
                 self._inflight.pop(req.r_id, None)
-                self.stats.moved_away += 1
-            log.info("%s: %s was moved to another coordinator; dropping our copy (%s)", self.c_id, req.r_id, exc)
-            self.events.write("moved_away", r_id=req.r_id, c_id=self.c_id)
-            return
-        stamp(req.stamps, "stored")
-        with self._lock:
-            self._inflight.pop(req.r_id, None)
-            self.stats.stored += 1
-            if req.status is RequestStatus.ACTIVE:
-                self._active_len_m[req.r_id] = req.len_m
-                self._stored_since_list.add(req.r_id)
-        self.events.write("stored", r_id=req.r_id, s_id=req.s_id, c_id=self.c_id, status=req.status.value,
-                          len_m=req.len_m, lat=req.lambda_d[0], lon=req.lambda_d[1],
-                          safe_zone_id=req.safe_zone_id, t_d_s=req.t_d_s, t_e_s=req.t_e_s,
-                          latency_ms=latencies_ms(req.stamps), n_waypoints=len(req.lambda_esc))
-        if self.on_stored is not None:
-            self.on_stored(req)
+                self.stats.stored += 1
+                if req.status is RequestStatus.ACTIVE:
+                    self._active_len_m[req.r_id] = req.len_m
+                    self._stored_since_list.add(req.r_id)
+            self.events.write("stored", r_id=req.r_id, s_id=req.s_id, c_id=self.c_id, status=req.status.value,
+                              len_m=req.len_m, lat=req.lambda_d[0], lon=req.lambda_d[1],
+                              safe_zone_id=req.safe_zone_id, t_d_s=req.t_d_s, t_e_s=req.t_e_s,
+                              latency_ms=latencies_ms(req.stamps), n_waypoints=len(req.lambda_esc))
+            if self.on_stored is not None:
+                self.on_stored(req)
 
     def _store_loop(self) -> None:
-        while True:
-            item = self.active.get()
-            if item is _STOP:
-                return
+        stop = False
+        while not stop:
+            items = [self.active.get()]
+            # Everything the route workers finished meanwhile goes in the same batch.
+            while len(items) < self.writer.max_batch:
+                try:
+                    items.append(self.active.get_nowait())
+                except queue.Empty:
+                    break
+            stop = any(it is _STOP for it in items)
+            batch = [it for it in items if it is not _STOP]
+            if not batch:
+                continue
             try:
-                self.store_one(item)
+                self.store_many(batch)
             except Exception:
-                log.exception("%s: store writer gave up on %s", self.c_id, item.r_id)
+                log.exception("%s: store writer failed on a batch of %d", self.c_id, len(batch))
 
     # ---- tracker ----------------------------------------------------------------------------
     def track_once(self) -> int:

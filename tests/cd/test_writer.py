@@ -1,0 +1,67 @@
+"""Group commit of a CD's puts (companion.cd.writer) on a real SQLite store."""
+
+from __future__ import annotations
+
+import sqlite3
+import threading
+from pathlib import Path
+
+from companion.cd.writer import GroupWriter
+from companion.store.base import Request, RequestStatus, StaleOwner
+from companion.store.sqlite import SQLiteRequestStore
+
+
+def _req(i: int) -> Request:
+    return Request(r_id=Request.new_id(), t_d_s=1.7e9 + i, lambda_d=(39.76, -121.62 + 1e-4 * i), s_id="sd0",
+                   c_id_e="cd0", c_id_p="cd0", status=RequestStatus.PENDING)
+
+
+def test_concurrent_puts_share_batches_and_all_land(tmp_path: Path) -> None:
+    store = SQLiteRequestStore(tmp_path / "s.sqlite")
+    writer = GroupWriter(store, max_batch=16)
+    reqs = [_req(i) for i in range(120)]
+    threads = [threading.Thread(target=writer.put, args=(r,)) for r in reqs]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert sorted(r.r_id for r in store.list()) == sorted(r.r_id for r in reqs)
+    assert 120 // 16 <= writer.batches <= 120
+    store.close()
+
+
+def test_a_moved_request_is_refused_alone_and_the_rest_land(tmp_path: Path) -> None:
+    store = SQLiteRequestStore(tmp_path / "s.sqlite")
+    writer = GroupWriter(store)
+    reqs = [_req(i) for i in range(5)]
+    writer.put_all(reqs)
+    store.reassign([reqs[2].r_id], new_c_id_p="cd1", epoch=4)
+    routed = [r.copy(status=RequestStatus.ACTIVE, len_m=100.0 + i) for i, r in enumerate(reqs)]
+    errors = writer.put_all(routed)
+    assert [type(e) for e in errors] == [type(None)] * 2 + [StaleOwner] + [type(None)] * 2
+    got = {r.r_id: r for r in store.list()}
+    assert got[reqs[2].r_id].c_id_p == "cd1" and got[reqs[2].r_id].status is RequestStatus.PENDING
+    assert all(got[r.r_id].status is RequestStatus.ACTIVE for i, r in enumerate(reqs) if i != 2)
+    store.close()
+
+
+def test_a_locked_store_is_retried_until_it_frees(tmp_path: Path) -> None:
+    path = tmp_path / "s.sqlite"
+    store = SQLiteRequestStore(path, busy_timeout_s=0.05)
+    retries: list[float] = []
+    writer = GroupWriter(store, on_retry=lambda exc, delay_s: retries.append(delay_s))
+    holder = sqlite3.connect(path, isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")
+    r = _req(0)
+    t = threading.Thread(target=writer.put, args=(r,))
+    t.start()
+    for _ in range(400):
+        if retries:
+            break
+        t.join(0.05)
+    assert retries, "the locked store should have been retried"
+    holder.execute("COMMIT")
+    holder.close()
+    t.join(30)
+    assert not t.is_alive() and store.get(r.r_id) is not None
+    store.close()
