@@ -8,7 +8,7 @@ import time
 from concurrent.futures import ThreadPoolExecutor
 
 from sitl.iotdb.assemble import IOTDB_VERSION, assemble
-from sitl.iotdb.cluster import IoTDBCluster, start_cluster, start_single
+from sitl.iotdb.cluster import DATANODE_HEAP_MB, IoTDBCluster, start_cluster, start_single
 from sitl.iotdb.errors import IoTDBServerError
 from sitl.iotdb.state import load_state, run_dir, state_path, write_state
 
@@ -50,10 +50,11 @@ def cmd_ci_start(args: argparse.Namespace) -> int:
     started: dict[str, IoTDBCluster] = {}
     with ThreadPoolExecutor(max_workers=2) as pool:
         jobs = {"single": pool.submit(start_single, base_dir=base / "single",
-                                      heap_mb=args.heap_mb)}
+                                      heap_mb=args.heap_mb, datanode_heap_mb=args.datanode_heap_mb)}
         if not args.single_only:
             jobs["cluster"] = pool.submit(start_cluster, n_nodes=3, base_dir=base / "cluster",
-                                          replication=3, heap_mb=args.heap_mb)
+                                          replication=3, heap_mb=args.heap_mb,
+                                          datanode_heap_mb=args.datanode_heap_mb)
         errors = []
         for key, job in jobs.items():
             try:
@@ -109,7 +110,8 @@ def main(argv: list[str] | None = None) -> int:
     a.set_defaults(func=cmd_assemble)
     s = sub.add_parser("ci-start", help="start a single node and the 3-node cluster for tests")
     s.add_argument("--single-only", action="store_true")
-    s.add_argument("--heap-mb", type=int, default=256)
+    s.add_argument("--heap-mb", type=int, default=256, help="ConfigNode heap")
+    s.add_argument("--datanode-heap-mb", type=int, default=DATANODE_HEAP_MB, help="DataNode heap")
     s.set_defaults(func=cmd_ci_start)
     sub.add_parser("ci-stop", help="stop what ci-start started, by PID").set_defaults(
         func=cmd_ci_stop)

@@ -182,8 +182,12 @@ def free_port_offset(n_nodes: int, *, start: int = 200, stop: int = 3000, step: 
     raise IoTDBServerError(f"no free IoTDB port offset in {start}..{stop}")
 
 
+DATANODE_HEAP_MB = 768
+
+
 def start_cluster(*, n_nodes: int, base_dir: Path, replication: int, port_offset: int = 0,
                   data_consensus: str | None = None, heap_mb: int = 256,
+                  datanode_heap_mb: int = DATANODE_HEAP_MB,
                   name: str | None = None, timeout_s: float = 180.0,
                   progress: bool = True) -> IoTDBCluster:
     """Start ``n_nodes`` ConfigNodes and ``n_nodes`` DataNodes on loopback and wait until Running.
@@ -197,7 +201,9 @@ def start_cluster(*, n_nodes: int, base_dir: Path, replication: int, port_offset
     port_offset : added to every port of the plan (0: rpc 6667.., 100: rpc 6767..).
     data_consensus : "ratis" (strong, quorum writes; the default when replication > 1) or "iot"
         (IoTDB's asynchronous IoTConsensus; the default for a single node).
-    heap_mb : -Xms/-Xmx and MaxDirectMemorySize of every JVM.
+    heap_mb : -Xms/-Xmx and MaxDirectMemorySize of every ConfigNode.
+    datanode_heap_mb : the same for every DataNode. At 256 MB a DataNode under a LARGE
+        fleet's writes spent seconds in full GCs (old generation 85-90 % full).
     timeout_s : for the whole start-up.
 
     Raises
@@ -223,7 +229,9 @@ def start_cluster(*, n_nodes: int, base_dir: Path, replication: int, port_offset
         return NodeSpec(kind=kind, index=i, home=base_dir / f"{'cn' if kind is NodeKind.CONFIGNODE else 'dn'}{i}", seed=seed,
                         ports=PortPlan(i, port_offset), cluster_name=cname,
                         schema_replication=replication, data_replication=replication,
-                        data_consensus=consensus, heap_mb=heap_mb, direct_mb=heap_mb)
+                        data_consensus=consensus,
+                        heap_mb=datanode_heap_mb if kind is NodeKind.DATANODE else heap_mb,
+                        direct_mb=datanode_heap_mb if kind is NodeKind.DATANODE else heap_mb)
 
     cluster = IoTDBCluster(name=cname, base_dir=base_dir, replication=replication,
                            config_nodes=[], data_nodes=[])
@@ -265,8 +273,10 @@ def start_cluster(*, n_nodes: int, base_dir: Path, replication: int, port_offset
 
 
 def start_single(*, base_dir: Path, port_offset: int = SINGLE_PORT_OFFSET, heap_mb: int = 256,
-                 timeout_s: float = 120.0, progress: bool = True) -> IoTDBCluster:
+                 datanode_heap_mb: int = DATANODE_HEAP_MB, timeout_s: float = 120.0,
+                 progress: bool = True) -> IoTDBCluster:
     """One ConfigNode + one DataNode, replication 1 (client at ``127.0.0.1:6767`` by default)."""
     return start_cluster(n_nodes=1, base_dir=base_dir, replication=1, port_offset=port_offset,
-                         heap_mb=heap_mb, name="aeroresq-single", timeout_s=timeout_s,
+                         heap_mb=heap_mb, datanode_heap_mb=datanode_heap_mb,
+                         name="aeroresq-single", timeout_s=timeout_s,
                          progress=progress)
