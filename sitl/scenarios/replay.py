@@ -131,12 +131,15 @@ def run_preset(name: str, *, store: RequestStore, n_cd: int = 8, n_sd: int = 40,
         n_new = int(expected) + (1 if rng.random() < expected - int(expected) else 0)
         # SDs submit to a CD they can reach; a dead or cut-off CD's share goes to the others.
         live = [c for c in cds if c not in dead and fleet.network.can_talk(c, "sd")]
+        fresh = []
         for _k in range(n_new):
             owner = rng.choice(live)
             r = synthetic_request(rng, owner=owner, status=RequestStatus.ACTIVE, t_wall_s=clock.wall())
-            store.put(r)
+            fresh.append(r)
             loads[owner] = loads.get(owner, 0.0) + r.len_m
             total += 1
+        # Each CD commits the second's requests as a group (companion.cd.writer does it live).
+        store.put_many(fresh)
         if t >= next_beat:
             next_beat += config.interval_s
             for node in fleet.alive():
