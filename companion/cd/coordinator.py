@@ -173,6 +173,7 @@ class Coordinator:
         self._inflight: dict[str, Request] = {}      # not yet stored
         self._active_len_m: dict[str, float] = {}    # owned ACTIVE requests -> route length
         self._stored_since_list: set[str] = set()
+        self._tracked: dict[str, tuple[Request, float]] = {}  # ACTIVE states this CD wrote, when
         self._lock = threading.Lock()
         self.walk_lock = threading.RLock()  # tracker rounds vs reroutes
         self._threads: list[threading.Thread] = []
@@ -300,6 +301,7 @@ class Coordinator:
                 log.error("%s: store writer gave up on %s: %s", self.c_id, req.r_id, err)
                 continue
             stamp(req.stamps, "stored")
+            self.note_stored(req)
             with self._lock:
                 self._inflight.pop(req.r_id, None)
                 self.stats.stored += 1
@@ -340,12 +342,58 @@ class Coordinator:
         with self.walk_lock:
             return self._track_round()
 
+    def note_stored(self, req: Request) -> None:
+        """A state of ``req`` this CD wrote (route stored, rerouted, held): what the tracker walks."""
+        with self._lock:
+            if req.status is RequestStatus.ACTIVE and req.c_id_p == self.c_id:
+                self._tracked[req.r_id] = (req.copy(), time.monotonic())
+            else:
+                self._tracked.pop(req.r_id, None)
+
+    def _note_progress(self, req: Request, u: ProgressUpdate) -> None:
+        with self._lock:
+            if u.status is RequestStatus.ACTIVE:
+                self._tracked[req.r_id] = (req.copy(lambda_f=u.lambda_f, t_f_s=u.t_f_s, ind=u.ind),
+                                           time.monotonic())
+            else:
+                self._tracked.pop(req.r_id, None)
+
+    def _active_mine(self) -> list[Request]:
+        """This CD's ACTIVE requests: ownership from the store, states from what it wrote.
+
+        The store's light listing says what this CD owns now (moves included); the states
+        are the ones this CD wrote itself (a request's state changes only through its
+        owner). Requests it never wrote (taken over) are read once. On IoTDB this keeps the
+        tracker from reading every route every round.
+        """
+        t_read = time.monotonic()
+        own = self.tracker_store.owned(c_id_p=self.c_id, statuses=[RequestStatus.ACTIVE])
+        with self._lock:
+            owned_ids = {o.r_id for o in own}
+            for r_id, (_, t_noted) in list(self._tracked.items()):
+                if r_id not in owned_ids and t_noted < t_read:
+                    del self._tracked[r_id]  # moved away or closed
+            known = {o.r_id: self._tracked[o.r_id][0].copy() for o in own
+                     if o.r_id in self._tracked and self._tracked[o.r_id][0].epoch == o.epoch}
+        missing = [o.r_id for o in own if o.r_id not in known]
+        if missing:
+            if len(missing) > 8:
+                got = [r for r in self.tracker_store.list(c_id_p=self.c_id, statuses=[RequestStatus.ACTIVE])
+                       if r.r_id in set(missing)]
+            else:
+                got = [r for r in (self.tracker_store.get(i) for i in missing)
+                       if r is not None and r.c_id_p == self.c_id and r.status is RequestStatus.ACTIVE]
+            for r in got:
+                self.note_stored(r)
+                known[r.r_id] = r
+        return sorted(known.values(), key=lambda r: (r.t_d_s, r.r_id))
+
     def _track_round(self) -> int:
         now = self.clock.wall()
         with self._lock:
             self._stored_since_list = set()
         try:
-            mine = self.tracker_store.list(c_id_p=self.c_id, statuses=[RequestStatus.ACTIVE])
+            mine = self._active_mine()
         except StoreError as exc:
             log.warning("%s: tracker cannot read the store: %s", self.c_id, exc)
             return 0
@@ -375,6 +423,7 @@ class Coordinator:
                 lengths[req.r_id] = req.len_m
                 continue
             updated += 1
+            self._note_progress(req, u)
             if u.status is RequestStatus.PROCESSED:
                 processed += 1
                 self.events.write("processed", r_id=req.r_id, c_id=self.c_id, t_f_s=u.t_f_s,

@@ -376,6 +376,7 @@ class Rerouter:
         for _ in range(4):
             try:
                 self.cd.tracker_store.put(req)
+                self.cd.note_stored(req)
                 return True
             except StaleOwner:
                 return False  # moved to another coordinator meanwhile: its owner replans it
