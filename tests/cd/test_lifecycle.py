@@ -270,3 +270,37 @@ def test_a_cd_declared_lost_refuses_new_requests_so_the_sd_tries_another(tmp_pat
         cd.submit(s_id="sd0", t_d_s=2.0, lat_deg=39.75, lon_deg=-121.61)
     assert [r.r_id for r in store.list()] == [taken.r_id]  # nothing half-taken
     store.close()
+
+
+def test_the_tracker_walks_its_own_states_and_follows_moves(tmp_path: Path) -> None:
+    """Ownership comes from the store's light listing; states from what the owner wrote."""
+    from companion.store.sqlite import SQLiteRequestStore
+
+    store = SQLiteRequestStore(tmp_path / "cd.sqlite")
+    clock = VirtualClock(start_s=0.0, wall_offset_s=1.7e9)
+    a = Coordinator(c_id="cd0", planner=None, store=store, clock=clock)  # type: ignore[arg-type]
+    b = Coordinator(c_id="cd1", planner=None, store=store, clock=clock)  # type: ignore[arg-type]
+    route = [(39.7600, -121.6200), (39.7590, -121.6190), (39.7580, -121.6180), (39.7570, -121.6170)]
+    reqs = []
+    for _i in range(3):
+        r = Request(r_id=Request.new_id(), t_d_s=clock.wall(), lambda_d=route[0], s_id="sd0", c_id_e="cd0",
+                    c_id_p="cd0", status=RequestStatus.ACTIVE, lambda_esc=list(route),
+                    len_m=path_length_m(route), lambda_f=route[0], t_f_s=clock.wall(), ind=0)
+        a.store_one(r)
+        reqs.append(r)
+    clock.advance(10.0)
+    assert a.track_once() == 3
+    # cd0 is declared lost for one of them: the client moves it to cd1.
+    store.reassign([reqs[0].r_id], new_c_id_p="cd1", epoch=2)
+    clock.advance(10.0)
+    assert a.track_once() == 2  # it no longer walks the moved one (no refused write either)
+    assert b.track_once() == 1  # cd1 never wrote it: read once from the store, then walked
+    moved = store.get(reqs[0].r_id)
+    kept = store.get(reqs[1].r_id)
+    assert moved is not None and kept is not None
+    # Both walked to now: the moved one by its new owner at the new epoch, from where cd0 left it.
+    assert (moved.c_id_p, moved.epoch, moved.t_f_s) == ("cd1", 2, clock.wall())
+    assert (kept.c_id_p, kept.epoch, kept.t_f_s) == ("cd0", 0, clock.wall())
+    assert moved.lambda_f == kept.lambda_f != route[0]
+    assert [h.epoch for h in store.history(reqs[0].r_id)] == [0, 2]
+    store.close()
