@@ -14,6 +14,7 @@ Nothing here knows about gRPC: :mod:`companion.cd.service` wraps it.
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import queue
@@ -128,6 +129,56 @@ class CoordinatorStats:
 _STOP = object()
 
 
+class IntakeQueue:
+    """The route workers' queue: new detections first, taken-over requests behind them.
+
+    After a CD loss an heir gets hundreds of the lost CD's PENDING requests to route at
+    once; queued ahead of new detections they held those up for tens of seconds. A stop
+    token comes out only once both queues are empty, so stopping drops nothing.
+    """
+
+    def __init__(self) -> None:
+        self._cv = threading.Condition()
+        self._new: collections.deque[Any] = collections.deque()
+        self._low: collections.deque[Any] = collections.deque()
+        self._stops = 0
+
+    def put(self, item: Any, *, low: bool = False) -> None:
+        with self._cv:
+            if item is _STOP:
+                self._stops += 1
+            else:
+                (self._low if low else self._new).append(item)
+            self._cv.notify()
+
+    def _take(self) -> Any:
+        if self._new:
+            return self._new.popleft()
+        if self._low:
+            return self._low.popleft()
+        self._stops -= 1
+        return _STOP
+
+    def get(self) -> Any:
+        with self._cv:
+            while not (self._new or self._low or self._stops):
+                self._cv.wait()
+            return self._take()
+
+    def get_nowait(self) -> Any:
+        with self._cv:
+            if not (self._new or self._low or self._stops):
+                raise queue.Empty
+            return self._take()
+
+    def qsize(self) -> int:
+        with self._cv:
+            return len(self._new) + len(self._low)
+
+    def empty(self) -> bool:
+        return self.qsize() == 0
+
+
 class Coordinator:
     """One coordinator drone's request pipeline.
 
@@ -168,7 +219,7 @@ class Coordinator:
         self.walk_interval_s = walk_interval_s
         self.events = events or EventLog(None)
         self.stats = CoordinatorStats()
-        self.pending: queue.Queue[Any] = queue.Queue()
+        self.pending = IntakeQueue()
         self.active: queue.Queue[Any] = queue.Queue()
         self._inflight: dict[str, Request] = {}      # not yet stored
         self._active_len_m: dict[str, float] = {}    # owned ACTIVE requests -> route length
@@ -480,7 +531,7 @@ class Coordinator:
                 mine = req.copy(c_id_p=self.c_id, epoch=max(req.epoch, epoch))
                 with self._lock:
                     self._inflight[r_id] = mine
-                self.pending.put(mine)
+                self.pending.put(mine, low=True)
         self.events.write("take_over", c_id=self.c_id, accepted=len(accepted), unknown=len(unknown))
         return accepted, unknown
 

@@ -20,6 +20,7 @@ import contextlib
 import json
 import logging
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -165,6 +166,9 @@ class Emulation:
         if cfg.detector not in DETECTORS:
             raise InputError(f"detector {cfg.detector!r}: choose one of {', '.join(DETECTORS)}")
         for sub in ("logs", "status", "store", "events"):
+            # A run's scratch: a stale port file from an earlier run into the same --out would
+            # send the SDs to dead ports, and stale events or rows would enter this report.
+            shutil.rmtree(self.out / sub, ignore_errors=True)
             (self.out / sub).mkdir(parents=True, exist_ok=True)
         perimeter = resolve_perimeter(fire=cfg.fire, perimeter_path=None, at=cfg.at)
         perim_path = self.out / "perimeter.geojson"

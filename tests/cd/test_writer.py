@@ -65,3 +65,17 @@ def test_a_locked_store_is_retried_until_it_frees(tmp_path: Path) -> None:
     t.join(30)
     assert not t.is_alive() and store.get(r.r_id) is not None
     store.close()
+
+
+def test_intake_queue_serves_new_detections_before_taken_over_ones_and_drains_before_stop() -> None:
+    from companion.cd.coordinator import _STOP, IntakeQueue
+
+    q = IntakeQueue()
+    for i in range(3):
+        q.put(f"taken{i}", low=True)
+    q.put("new0")
+    q.put(_STOP)
+    q.put("new1")
+    got = [q.get() for _ in range(6)]
+    assert got == ["new0", "new1", "taken0", "taken1", "taken2", _STOP]
+    assert q.empty()
