@@ -130,18 +130,21 @@ _STOP = object()
 
 
 class IntakeQueue:
-    """The route workers' queue: new detections first, taken-over requests behind them.
+    """The route workers' queue: new detections first, taken-over requests mostly behind them.
 
     After a CD loss an heir gets hundreds of the lost CD's PENDING requests to route at
     once; queued ahead of new detections they held those up for tens of seconds. A stop
     token comes out only once both queues are empty, so stopping drops nothing.
     """
 
+    LOW_SHARE = 4
+
     def __init__(self) -> None:
         self._cv = threading.Condition()
         self._new: collections.deque[Any] = collections.deque()
         self._low: collections.deque[Any] = collections.deque()
         self._stops = 0
+        self._served = 0
 
     def put(self, item: Any, *, low: bool = False) -> None:
         with self._cv:
@@ -152,10 +155,13 @@ class IntakeQueue:
             self._cv.notify()
 
     def _take(self) -> Any:
+        self._served += 1
+        # Every LOW_SHARE-th item comes from the taken-over queue when both wait, so a steady
+        # stream of new detections cannot starve it.
+        if self._low and (not self._new or self._served % self.LOW_SHARE == 0):
+            return self._low.popleft()
         if self._new:
             return self._new.popleft()
-        if self._low:
-            return self._low.popleft()
         self._stops -= 1
         return _STOP
 

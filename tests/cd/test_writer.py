@@ -79,3 +79,10 @@ def test_intake_queue_serves_new_detections_before_taken_over_ones_and_drains_be
     got = [q.get() for _ in range(6)]
     assert got == ["new0", "new1", "taken0", "taken1", "taken2", _STOP]
     assert q.empty()
+    # A steady stream of new detections does not starve the taken-over ones.
+    for i in range(3):
+        q.put(f"taken{i}", low=True)
+    for i in range(12):
+        q.put(f"new{i}")
+    first = [q.get() for _ in range(8)]
+    assert sum(x.startswith("taken") for x in first) == 2 and first[0].startswith("new")
