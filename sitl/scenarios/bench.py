@@ -187,7 +187,8 @@ def run_scenario(args: argparse.Namespace) -> int:
         report = {"scenario": p.name, "description": p.description, "store": args.store,
                   "failures": rep.failures, "requests": {"total": rep.requests_total, "lost": rep.lost,
                                                          "duplicated": rep.duplicated},
-                  "open_by_cd": rep.open_by_cd, "roles": rep.roles, "maps": rep.maps}
+                  "open_by_cd": rep.open_by_cd, "roles": rep.roles, "maps": rep.maps,
+                  "intake_store_ms": rep.intake_store_ms}
         if not args.json:
             print(f"preset {p.name}: {p.description}")
             print(f"  {rep.requests_total} requests into {args.store}; lost {rep.lost}, duplicated {rep.duplicated}")
@@ -195,6 +196,11 @@ def run_scenario(args: argparse.Namespace) -> int:
                 print(f"  {e['kind']} {e['drone']} at {e['at_s']:.0f} s: detected after {e['detected_after_s']} s, "
                       f"{e['reassigned']} reassigned in {e['rebalance_ms']} ms, lost {e['lost']}")
             print("  roles: " + ", ".join(rep.roles))
+            im = rep.intake_store_ms
+            if im.get("n"):
+                d = im["during_failover"]
+                print(f"  store path of intake (write-ahead + routed put, grouped per second): p50 {im['p50_ms']} ms, "
+                      f"p99 {im['p99_ms']} ms; during failover (n {d['n']}): p50 {d['p50_ms']} ms, p99 {d['p99_ms']} ms")
     if out is not None:
         (out / f"failures_{p.name}.json").write_text(json.dumps(report, indent=2) + "\n")
     if args.json:

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import random
 import sys
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -52,6 +53,8 @@ class PresetRun:
     duplicated: int
     maps: list[str] = field(default_factory=list)
     roles: list[str] = field(default_factory=list)
+    # The store path of intake per request (write-ahead put + routed put, real wall ms).
+    intake_store_ms: dict[str, Any] = field(default_factory=dict)
 
 
 def person_probability(t_s: float, duration_s: float) -> float:
@@ -120,6 +123,7 @@ def run_preset(name: str, *, store: RequestStore, n_cd: int = 8, n_sd: int = 40,
                                lost=0 if rec is None else rec.lost)
 
     total = 0
+    intake: list[tuple[float, float]] = []  # (virtual arrival s, store path ms) per request
     next_beat = config.interval_s
     steps = int(horizon)
     for _ in tqdm(range(steps), desc=f"preset {name}", file=sys.stderr, disable=not progress):
@@ -138,8 +142,14 @@ def run_preset(name: str, *, store: RequestStore, n_cd: int = 8, n_sd: int = 40,
             fresh.append(r)
             loads[owner] = loads.get(owner, 0.0) + r.len_m
             total += 1
-        # Each CD commits the second's requests as a group (companion.cd.writer does it live).
+        # A CD's store path for each request, committed as a group (companion.cd.writer does it
+        # live): the write-ahead PENDING row before the SD is acknowledged, then the routed one.
+        t_w = time.perf_counter()
+        store.put_many([r.copy(status=RequestStatus.PENDING, lambda_esc=[], len_m=0.0, ind=0,
+                               lambda_f=None, t_f_s=None) for r in fresh])
         store.put_many(fresh)
+        write_ms = (time.perf_counter() - t_w) * 1e3
+        intake.extend((t, write_ms) for _ in fresh)
         if t >= next_beat:
             next_beat += config.interval_s
             for node in fleet.alive():
@@ -153,13 +163,24 @@ def run_preset(name: str, *, store: RequestStore, n_cd: int = 8, n_sd: int = 40,
         owners[cd] = len(rs)
         for r in rs:
             seen[r.r_id] = seen.get(r.r_id, 0) + 1
+    # Requests arriving from each fault until 30 s after its detection: "during the failover".
+    windows = [(e["at_s"], e["at_s"] + (e["detected_after_s"] or 0.0) + 30.0) for e in sched.entries()]
+    during = sorted(ms for t, ms in intake if any(a <= t <= b for a, b in windows))
+    allms = sorted(ms for _, ms in intake)
+    run_intake = {"n": len(allms), "p50_ms": _q(allms, 0.5), "p99_ms": _q(allms, 0.99),
+                  "during_failover": {"n": len(during), "p50_ms": _q(during, 0.5), "p99_ms": _q(during, 0.99)}}
     run = PresetRun(name=name, failures=[dict(e) for e in sched.entries()], requests_total=total,
                     open_by_cd=owners, lost=total - len(seen), duplicated=sum(1 for v in seen.values() if v > 1),
                     roles=[f"{rc.cd_id}:{rc.role.value}@{rc.at_s:.0f}s/t{rc.term}"
-                           for n in fleet.nodes.values() for rc in n.role_log[1:]])
+                           for n in fleet.nodes.values() for rc in n.role_log[1:]],
+                    intake_store_ms=run_intake)
     if out_dir is not None and fire is not None:
         run.maps = _hover_maps(fire=fire, cds=cds, losses=losses, out_dir=out_dir, name=name, seed=seed)
     return run
+
+
+def _q(xs: Sequence[float], q: float) -> float | None:
+    return round(xs[min(len(xs) - 1, int(q * len(xs)))], 3) if xs else None
 
 
 def _getter(loads: dict[str, float], cd: str) -> Any:
