@@ -2,113 +2,32 @@
 
 The emulation's heartbeat settings are fleet seconds (``SystemClock(speedup=K)``); the
 beats travel through :class:`~sitl.scenarios.netcut.CutFabric` proxies. The cut CD must
-be declared lost by the heartbeat rule *while the cut lasts*, and evicted once it heals.
+be declared lost by the heartbeat rule *while the cut lasts*, and evicted once it heals
+(the gRPC case on a sped-up clock is in tests/fleet/test_grpc_fleet.py).
 """
 
 from __future__ import annotations
 
 import json
-import time
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-import grpc
 import pytest
 
 from companion.fleet.election import Role
-from companion.fleet.grpc_adapter import (
-    FleetHeartbeatServicer,
-    GrpcHeartbeatTransport,
-    HeartbeatRunner,
-)
+from companion.fleet.grpc_adapter import HeartbeatRunner
 from companion.fleet.heartbeat import HeartbeatConfig, PeerUnreachable, SdBeat, SdBeatReply
 from companion.fleet.local import LocalEndpoint, LocalFleet
-from companion.fleet.membership import CdLoss, CoordinatorNode, SdLoss, SdMonitor
+from companion.fleet.membership import SdLoss, SdMonitor
 from companion.store import open_store
 from companion.store.base import RequestStatus, StaleOwner
-from missions.clock import SystemClock, VirtualClock
-from missions.proto import aeroresq_pb2_grpc as pbg
-from missions.proto.rpc import bind, make_server
+from missions.clock import VirtualClock
 from sitl.emulate.run import EmulateConfig, run_emulation
-from sitl.scenarios.netcut import CutFabric
 
-SPEEDUP = 20.0
-# The emulation's rule at speedup 20: a beat every 20 fleet s (1 s of wall time), lost after 3 misses.
+# The emulation's rule at speedup 20: a beat every 20 fleet s, lost after 3 misses.
 CFG = HeartbeatConfig(interval_s=20.0, miss_count=3)
 IDS = ["cd0", "cd1", "cd2"]
-
-
-class SpedUpFleet:
-    def __init__(self) -> None:
-        self.clock = SystemClock(speedup=SPEEDUP)
-        self.fabric = CutFabric()
-        self.losses: list[CdLoss] = []
-        self.servers: dict[str, grpc.Server] = {}
-        self.nodes: dict[str, CoordinatorNode] = {}
-        self.transports: dict[str, GrpcHeartbeatTransport] = {}
-        ports: dict[str, int] = {}
-        for cd in IDS:
-            self.transports[cd] = GrpcHeartbeatTransport(clock=self.clock)
-            node = CoordinatorNode(cd_id=cd, members=IDS, clock=self.clock, transport=self.transports[cd],
-                                   load_fn=lambda: 0.0, config=CFG, on_lost=self.losses.append)
-            srv = make_server(max_workers=4)
-            pbg.add_CoordinatorServicer_to_server(FleetHeartbeatServicer(node), srv)  # type: ignore[no-untyped-call]
-            ports[cd] = bind(srv, "127.0.0.1:0")
-            srv.start()
-            self.servers[cd], self.nodes[cd] = srv, node
-        for src in IDS:
-            self.transports[src].cd_targets = {
-                dst: f"127.0.0.1:{self.fabric.route(src, dst, ('127.0.0.1', ports[dst]))}"
-                for dst in IDS if dst != src}
-        self.runners = [HeartbeatRunner(node=n, clock=self.clock).start() for n in self.nodes.values()]
-
-    def wait(self, cond: Callable[[], bool], timeout_s: float) -> bool:
-        t_end = time.monotonic() + timeout_s
-        while time.monotonic() < t_end:
-            if cond():
-                return True
-            time.sleep(0.02)
-        return False
-
-    def close(self) -> None:
-        for r in self.runners:
-            r.stop()
-        for t in self.transports.values():
-            t.close()
-        for s in self.servers.values():
-            s.stop(0)
-        self.fabric.close()
-
-
-@pytest.fixture
-def sped_up() -> Iterator[SpedUpFleet]:
-    f = SpedUpFleet()
-    yield f
-    f.close()
-
-
-def test_a_cut_server_is_lost_during_the_cut_on_a_sped_up_clock_and_evicted_on_heal(sped_up: SpedUpFleet) -> None:
-    n, clock = sped_up.nodes, sped_up.clock
-    # Every server acknowledged the client: the fleet is up.
-    assert sped_up.wait(lambda: n["cd0"].has_lease() and len(n["cd0"].acks_s) == 2, 10.0)
-    cut_s = 6.0 * CFG.interval_s  # 120 fleet s = 6 s of wall time: twice the rule's 3 misses
-    t_cut = clock.monotonic()
-    sped_up.fabric.cut("cd2")
-    assert sped_up.wait(lambda: bool(sped_up.losses), (cut_s - CFG.interval_s) / SPEEDUP), \
-        "the cut CD was not declared lost while it was cut off"
-    (loss,) = sped_up.losses
-    assert (loss.cd_id, loss.detected_by, loss.was_client) == ("cd2", "cd0", False)
-    # The rule: silent for more than 3 beats, judged on the next beat (one interval, plus its timeout).
-    assert CFG.timeout_s < loss.silent_for_s <= CFG.timeout_s + CFG.interval_s + CFG.beat_timeout_s + 5.0
-    assert loss.detected_at_s - t_cut < cut_s
-    assert n["cd0"].members == ("cd0", "cd1")
-    sped_up.wait(lambda: False, max(0.0, (t_cut + cut_s - clock.monotonic()) / SPEEDUP))
-    sped_up.fabric.heal("cd2")
-    # Healed: the beats (either way) tell cd2 it was declared lost; it never comes back as a member.
-    assert sped_up.wait(lambda: n["cd2"].role is Role.EVICTED, 4 * CFG.interval_s / SPEEDUP)
-    assert n["cd0"].role is Role.CLIENT and n["cd1"].client_id == "cd0"
-    assert "cd2" not in n["cd1"].members and len(sped_up.losses) == 1
 
 
 @dataclass

@@ -31,8 +31,15 @@ def fixed_load(v: float) -> Callable[[], float]:
 
 
 class GrpcFleet:
-    def __init__(self) -> None:
-        self.clock = SystemClock()
+    """Three CDs beating over gRPC on loopback, every pair through its own cuttable proxy.
+
+    ``speedup`` runs the fleet clock faster than the wall, as the emulation does; ``loads``
+    gives each CD's fixed load (default 0, 100, 200 m).
+    """
+
+    def __init__(self, *, config: HeartbeatConfig = CFG, speedup: float = 1.0,
+                 loads: Callable[[str], float] = lambda cd: 100.0 * int(cd[-1])) -> None:
+        self.clock = SystemClock(speedup=speedup)
         self.fabric = CutFabric()
         self.losses: list[CdLoss] = []
         self.servers: dict[str, grpc.Server] = {}
@@ -40,9 +47,9 @@ class GrpcFleet:
         self.nodes: dict[str, CoordinatorNode] = {}
         self.transports: dict[str, GrpcHeartbeatTransport] = {}
         for cd in IDS:
-            self.transports[cd] = GrpcHeartbeatTransport()
+            self.transports[cd] = GrpcHeartbeatTransport(clock=self.clock)
             node = CoordinatorNode(cd_id=cd, members=IDS, clock=self.clock, transport=self.transports[cd],
-                                   load_fn=fixed_load(100.0 * int(cd[-1])), config=CFG,
+                                   load_fn=fixed_load(loads(cd)), config=config,
                                    on_lost=self.losses.append)
             srv = make_server(max_workers=4)
             pbg.add_CoordinatorServicer_to_server(FleetHeartbeatServicer(node), srv)  # type: ignore[no-untyped-call]
@@ -102,3 +109,39 @@ def test_bad_heartbeat_is_refused_with_the_field_named(gfleet: GrpcFleet) -> Non
                        timeout=2)
     assert ei.value.code() is grpc.StatusCode.INVALID_ARGUMENT
     assert "loads[0].c_id" in (ei.value.details() or "")
+
+
+# The emulation's rule at speedup 20: a beat every 20 fleet s (1 s of wall time), lost after 3 misses.
+SPEEDUP = 20.0
+SPED_CFG = HeartbeatConfig(interval_s=20.0, miss_count=3)
+
+
+@pytest.fixture
+def sped_up() -> Iterator[GrpcFleet]:
+    """The fleet on a sped-up clock: its settings are fleet seconds, gRPC deadlines wall seconds."""
+    f = GrpcFleet(config=SPED_CFG, speedup=SPEEDUP, loads=lambda cd: 0.0)
+    yield f
+    f.close()
+
+
+def test_a_cut_server_is_lost_during_the_cut_on_a_sped_up_clock_and_evicted_on_heal(sped_up: GrpcFleet) -> None:
+    n, clock = sped_up.nodes, sped_up.clock
+    # Every server acknowledged the client: the fleet is up.
+    assert sped_up.wait(lambda: n["cd0"].has_lease() and len(n["cd0"].acks_s) == 2, 10.0)
+    cut_s = 6.0 * SPED_CFG.interval_s  # 120 fleet s = 6 s of wall time: twice the rule's 3 misses
+    t_cut = clock.monotonic()
+    sped_up.fabric.cut("cd2")
+    assert sped_up.wait(lambda: bool(sped_up.losses), (cut_s - SPED_CFG.interval_s) / SPEEDUP), \
+        "the cut CD was not declared lost while it was cut off"
+    (loss,) = sped_up.losses
+    assert (loss.cd_id, loss.detected_by, loss.was_client) == ("cd2", "cd0", False)
+    # The rule: silent for more than 3 beats, judged on the next beat (one interval, plus its timeout).
+    assert SPED_CFG.timeout_s < loss.silent_for_s <= SPED_CFG.timeout_s + SPED_CFG.interval_s + SPED_CFG.beat_timeout_s + 5.0
+    assert loss.detected_at_s - t_cut < cut_s
+    assert n["cd0"].members == ("cd0", "cd1")
+    sped_up.wait(lambda: False, max(0.0, (t_cut + cut_s - clock.monotonic()) / SPEEDUP))
+    sped_up.fabric.heal("cd2")
+    # Healed: the beats (either way) tell cd2 it was declared lost; it never comes back as a member.
+    assert sped_up.wait(lambda: n["cd2"].role is Role.EVICTED, 4 * SPED_CFG.interval_s / SPEEDUP)
+    assert n["cd0"].role is Role.CLIENT and n["cd1"].client_id == "cd0"
+    assert "cd2" not in n["cd1"].members and len(sped_up.losses) == 1
