@@ -106,7 +106,7 @@ def bench_rebalance(*, open_store: Callable[[int], RequestStore], n_requests: in
                 # peer's ownership, so the failover read is only the newest rows. In a run the
                 # lost CD's requests came in over minutes; here the fill took seconds, so let it
                 # age past the store's re-read window first (IoTDB: clock_skew_s).
-                clock.sleep(float(getattr(store, "_skew_ms", 0)) / 1000.0 + 1.0)
+                clock.sleep(float(getattr(store, "clock_skew_s", 0.0)) + 1.0)
                 for cd in cds:
                     store.owned(c_id_p=cd)
             t_detect = clock.monotonic()

@@ -256,6 +256,7 @@ class IoTDBRequestStore:
         self._batch_ms = 0
         self.writer = uuid.uuid4().hex[:12]
         self._owners: dict[str, Owner] = {}
+        self.clock_skew_s = clock_skew_s
         self._skew_ms = round(clock_skew_s * 1000)
         # The newest row time seen in each CD's devices.
         # cd -> r_id -> {(writer, time_ms): row}, and each device's rows reduced.
