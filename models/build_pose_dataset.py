@@ -43,6 +43,10 @@ from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from collections import Counter
+
+from tqdm import tqdm
+
 from companion.perception.detectors import YoloDetector
 from companion.perception.postprocess import box_iou as iou
 from companion.perception.runners import OnnxRuntimeRunner
@@ -170,6 +174,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     args = ap.parse_args(argv)
     rng = np.random.default_rng(args.seed)
+    # deferred: loads PIL only when needed
     from PIL import Image
 
     det = YoloDetector(
@@ -206,8 +211,6 @@ def main(argv: list[str] | None = None) -> int:
         for i in range(17):
             row[f"k{i}_x"], row[f"k{i}_y"], row[f"k{i}_v"] = kp[i]
         rows.append(row)
-
-    from tqdm import tqdm
 
     for name in tqdm(sorted(manual), desc="images", file=sys.stderr):
         path = args.fire / "train" / "images" / name
@@ -277,7 +280,6 @@ def main(argv: list[str] | None = None) -> int:
             wr.writerow(
                 {k: (f"{v:.2f}" if isinstance(v, float | np.floating) else v) for k, v in r.items()}
             )
-    from collections import Counter
 
     print(f"{len(rows)} rows -> {args.out}")
     print(dict(Counter((str(r["source"]), str(r["label"])) for r in rows)))

@@ -32,6 +32,27 @@ SOURCE_TO_OURS = {0: 0, 2: 1}
 IOUS = np.linspace(0.5, 0.95, 10)
 
 
+def greedy_tp(
+    pred_xyxy: NDArray[np.float64],
+    conf: NDArray[np.float64],
+    gt_xyxy: NDArray[np.float64],
+    ious: Any,
+) -> NDArray[np.bool_]:
+    """True positives per prediction and IoU threshold: by score, each to its best free box."""
+    tp = np.zeros((len(pred_xyxy), len(ious)), bool)
+    if len(pred_xyxy) and len(gt_xyxy):
+        iou = iou_matrix(pred_xyxy, gt_xyxy)
+        for t, thr in enumerate(ious):
+            used = np.zeros(len(gt_xyxy), bool)
+            for i in np.argsort(-conf, kind="stable"):
+                cand = np.where((iou[i] >= thr) & ~used)[0]
+                if len(cand):
+                    j = cand[np.argmax(iou[i, cand])]
+                    used[j] = True
+                    tp[i, t] = True
+    return tp
+
+
 def _ap(tp: NDArray[np.bool_], conf: NDArray[np.float64], n_gt: int) -> float:
     if n_gt == 0:
         return float("nan")
@@ -90,17 +111,7 @@ def evaluate(split: Path, *, imgsz: int = 640, onnx: Path | None = None) -> dict
             n_gt[c] += len(g)
             sel = raw.cls == c
             pb, pc = raw.boxes_xyxy[sel].astype(np.float64), raw.conf[sel].astype(np.float64)
-            tp = np.zeros((len(pb), len(IOUS)), bool)
-            if len(pb) and len(g):
-                iou = iou_matrix(pb, g)
-                for t, thr in enumerate(IOUS):
-                    used = np.zeros(len(g), bool)
-                    for i in np.argsort(-pc, kind="stable"):
-                        cand = np.where((iou[i] >= thr) & ~used)[0]
-                        if len(cand):
-                            j = cand[np.argmax(iou[i, cand])]
-                            used[j] = True
-                            tp[i, t] = True
+            tp = greedy_tp(pb, pc, g, IOUS)
             tps[c].append(tp)
             confs[c].append(pc)
     per_class = {}

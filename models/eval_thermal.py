@@ -29,7 +29,13 @@ from numpy.typing import NDArray
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from tqdm import tqdm
+
+from companion.perception.detectors import MODELS, load_detector, models_dir
+from companion.perception.sources import read_image
+from companion.perception.tiling import TiledDetector
 from companion.sd.thermal_frames import parse_hituav_name
+from models.ultra_env import sha256
 
 REPO = Path(__file__).resolve().parents[1]
 CLASSES = {0: "person", 1: "car"}
@@ -187,10 +193,6 @@ def grouped(
 
 
 def run_detector(det: Any, folder: Path, names: list[str]) -> tuple[dict[str, Any], list[float]]:
-    from tqdm import tqdm
-
-    from companion.perception.sources import read_image
-
     preds: dict[str, list[tuple[int, float, list[float]]]] = {}
     ms = []
     for n in tqdm(names, desc=det.name, file=sys.stderr):
@@ -206,6 +208,7 @@ def run_detector(det: Any, folder: Path, names: list[str]) -> tuple[dict[str, An
 
 
 def _plot(results: dict[str, Any], path: Path) -> None:
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib
 
     matplotlib.use("Agg")
@@ -250,9 +253,6 @@ def main(argv: list[str] | None = None) -> int:
     )
     args = ap.parse_args(argv)
 
-    from companion.perception.detectors import load_detector
-    from companion.perception.tiling import TiledDetector
-
     gt = load_ground_truth(args.data, args.split)
     if not gt:
         raise SystemExit(f"no {args.split} images under {args.data}")
@@ -278,8 +278,6 @@ def main(argv: list[str] | None = None) -> int:
             f"{results[mode]['all']['car']['AP50']} | {timing[mode]['p50_ms']} ms p50",
             file=sys.stderr,
         )
-    from companion.perception.detectors import MODELS, models_dir
-    from models.ultra_env import sha256
 
     onnx = (args.models_dir or models_dir()) / MODELS["thermal"].onnx
     doc = {

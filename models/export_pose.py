@@ -32,6 +32,7 @@ def main(argv: list[str] | None = None) -> int:
     args = ap.parse_args(argv)
     setup_offline()
     pt = pose_weights(args.pose_weights)
+    # deferred: ultralytics is optional (the train extra)
     from ultralytics import YOLO
 
     onnx = Path(

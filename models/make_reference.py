@@ -20,6 +20,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import numpy as np
+
 from models.ultra_env import MODELS_DIR, REPO, setup_offline, sha256
 
 DATA = REPO / "tests" / "perception" / "data"
@@ -33,7 +35,7 @@ ONNX = {"person": "yolo11n_pose.onnx", "fire": "fire_yolo11n.onnx"}
 
 def main() -> int:
     setup_offline()
-    import numpy as np
+    # deferred: ultralytics is optional (the train extra); loads PIL only when needed
     import ultralytics
     from PIL import Image
     from ultralytics import YOLO

@@ -73,6 +73,17 @@ def _link_split(images: list[Path], labels_dir: Path, out: Path) -> dict[str, in
     return {"images": len(images), "boxes": kept, "dropped_default_boxes": dropped}
 
 
+def split_train(
+    train_imgs: list[Path], *, holdout: float = 0.08, seed: int = 0
+) -> tuple[list[Path], list[Path]]:
+    """``(select, fit)``: ``holdout`` of ``train/`` (seeded) picks the best epoch, the rest fits."""
+    rng = random.Random(seed)
+    shuffled = sorted(train_imgs)
+    rng.shuffle(shuffled)
+    n_hold = max(1, round(holdout * len(shuffled)))
+    return sorted(shuffled[:n_hold]), sorted(shuffled[n_hold:])
+
+
 def prepare(
     data: Path, out: Path, *, holdout: float = 0.08, seed: int = 0, limit: int | None = None
 ) -> tuple[Path, dict[str, dict[str, int]]]:
@@ -83,11 +94,7 @@ def prepare(
     valid_imgs = sorted((data / "valid" / "images").glob("*.jpg"))
     if not train_imgs or not valid_imgs:
         raise SystemExit(f"no images under {data}/train/images or {data}/valid/images")
-    rng = random.Random(seed)
-    shuffled = train_imgs[:]
-    rng.shuffle(shuffled)
-    n_hold = max(1, round(holdout * len(shuffled)))
-    sel, fit = sorted(shuffled[:n_hold]), sorted(shuffled[n_hold:])
+    sel, fit = split_train(train_imgs, holdout=holdout, seed=seed)
     if limit:
         fit, sel, valid_imgs = (
             fit[:limit],
@@ -138,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
     yaml, stats = prepare(args.data.resolve(), REPO / ".cache" / "fire-2cls", limit=args.limit)
     print(json.dumps(stats), file=sys.stderr)
 
+    # deferred: ultralytics is optional (the train extra)
     from ultralytics import YOLO
 
     t0 = time.monotonic()

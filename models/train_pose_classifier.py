@@ -25,7 +25,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from companion.perception.detectors import YoloDetector
 from companion.perception.pose import FEATURE_NAMES, POSE_CLASSES, PoseClassifier, pose_features
+from companion.perception.runners import OnnxRuntimeRunner
 
 MODELS = Path(__file__).resolve().parent
 TEST_DATA = MODELS.parent / "tests" / "perception" / "data"
@@ -45,6 +47,7 @@ def load(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
 
 
 def make_estimator() -> object:
+    # deferred: loads pandas, scipy, sklearn only when needed
     from sklearn.pipeline import make_pipeline
     from sklearn.preprocessing import StandardScaler
     from sklearn.svm import SVC
@@ -56,10 +59,8 @@ def make_estimator() -> object:
 
 def held_out_check(clf: PoseClassifier) -> dict[str, object]:
     """Bus/zidane people, upright and rotated, through the real ONNX pipeline."""
+    # deferred: loads PIL only when needed
     from PIL import Image
-
-    from companion.perception.detectors import YoloDetector
-    from companion.perception.runners import OnnxRuntimeRunner
 
     det = YoloDetector(
         OnnxRuntimeRunner(MODELS / "yolo11n_pose.onnx"),
@@ -83,6 +84,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--data", type=Path, default=MODELS / "data" / "pose_keypoints.csv")
     ap.add_argument("--out", type=Path, default=MODELS / "pose_classifier.pkl")
     args = ap.parse_args(argv)
+    # deferred: loads pandas, scipy, sklearn only when needed
     import sklearn
     from sklearn.base import clone
     from sklearn.metrics import accuracy_score, confusion_matrix

@@ -135,6 +135,7 @@ def convert_split(
             (lab_dir / f"{stem}.txt").write_text("\n".join(lines) + ("\n" if lines else ""))
             n_out += 1
             continue
+        # deferred: loads PIL only when needed
         from PIL import Image
 
         px = []
@@ -198,6 +199,7 @@ def prepare(
 
 def export(best: Path, out_onnx: Path) -> Path:
     """``best.pt`` to ONNX (opset 17, dynamic N/H/W, traced at 640) at ``out_onnx``; also the .pt."""
+    # deferred: ultralytics is optional (the train extra)
     from ultralytics import YOLO
 
     onnx = Path(
@@ -217,6 +219,18 @@ def main(argv: list[str] | None = None) -> int:
         "--data", type=Path, default=REPO.parent / "shared" / "data" / "thermal-persons"
     )
     ap.add_argument("--pose-weights", type=Path, default=None)
+    ap.add_argument(
+        "--init",
+        type=Path,
+        default=None,
+        metavar="PT",
+        help="fine-tune this thermal checkpoint instead of starting from yolo11n-pose",
+    )
+    ap.add_argument("--optimizer", default="auto", help="Ultralytics optimizer (AdamW, SGD, auto)")
+    ap.add_argument(
+        "--lr0", type=float, default=None, help="initial lr (with an explicit optimizer)"
+    )
+    ap.add_argument("--lrf", type=float, default=0.01, help="final lr as a fraction of lr0")
     ap.add_argument("--imgsz", type=int, default=640)
     ap.add_argument("--epochs", type=int, default=30, help="upper bound; --hours stops earlier")
     ap.add_argument("--hours", type=float, default=None, help="wall budget (Ultralytics `time`)")
@@ -248,7 +262,7 @@ def main(argv: list[str] | None = None) -> int:
         out = export(args.export_only.resolve(), args.out_onnx)
         print(json.dumps({"onnx": str(out), "sha256": sha256(out)}))
         return 0
-    weights = pose_weights(args.pose_weights)
+    weights = args.init.resolve() if args.init else pose_weights(args.pose_weights)
     work = args.work.resolve()
     yaml, stats = prepare(
         args.data.resolve(),
@@ -259,14 +273,20 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(json.dumps(stats), file=sys.stderr)
 
+    # deferred: ultralytics is optional (the train extra)
     from ultralytics import YOLO
 
     t0 = time.monotonic()
-    model = YOLO("yolo11n.yaml")
+    # From a thermal checkpoint the whole network (head included) carries over.
+    model = YOLO(str(weights)) if args.init else YOLO("yolo11n.yaml")
     kw: dict[str, object] = {"time": args.hours} if args.hours else {}
+    if args.lr0 is not None:
+        kw["lr0"] = args.lr0
     model.train(
         data=str(yaml),
-        pretrained=str(weights),
+        pretrained=True if args.init else str(weights),
+        optimizer=args.optimizer,
+        lrf=args.lrf,
         imgsz=args.imgsz,
         epochs=args.epochs,
         batch=args.batch,
@@ -296,7 +316,7 @@ def main(argv: list[str] | None = None) -> int:
         "keep_empty": args.keep_empty,
         "epochs_run": max(0, len(csv.read_text().splitlines()) - 1) if csv.exists() else None,
         "train_wall_s": round(train_s, 1),
-        "init": f"yolo11n-pose.pt (sha256 {sha256(weights)})",
+        "init": f"{weights.name} (sha256 {sha256(weights)})",
         "onnx": {"path": str(args.out_onnx), "sha256": sha256(args.out_onnx)},
     }
     (run / "train_summary.json").write_text(json.dumps(summary, indent=2) + "\n")

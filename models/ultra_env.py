@@ -31,6 +31,7 @@ def setup_offline(config_dir: Path | None = None) -> Path:
     os.environ.setdefault("MPLBACKEND", "Agg")
     font_dir = cfg / "Ultralytics"
     font_dir.mkdir(parents=True, exist_ok=True)
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib
 
     dejavu = Path(matplotlib.get_data_path()) / "fonts" / "ttf" / "DejaVuSans.ttf"

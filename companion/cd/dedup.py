@@ -59,6 +59,13 @@ class Deduplicator:
             _, det = self._detection_order.popleft()
             self._by_detection.pop(det, None)
 
+    def _remember(
+        self, r_id: str, t_d_s: float, lat_deg: float, lon_deg: float, cell: tuple[int, int]
+    ) -> None:
+        seen = _Seen(r_id=r_id, t_d_s=t_d_s, lat_deg=lat_deg, lon_deg=lon_deg)
+        self._grid.setdefault(cell, []).append(seen)
+        self._order.append((cell, seen))
+
     def check_and_add(
         self, *, r_id: str, t_d_s: float, lat_deg: float, lon_deg: float, detection_id: str = ""
     ) -> str | None:
@@ -81,10 +88,11 @@ class Deduplicator:
                             if detection_id:
                                 self._by_detection[detection_id] = seen.r_id
                                 self._detection_order.append((t_d_s, detection_id))
+                            # Remember where this sighting was too: the same person seen
+                            # next from another drone lands near it, not near the first.
+                            self._remember(seen.r_id, t_d_s, lat_deg, lon_deg, (ci, cj))
                             return seen.r_id
-            seen = _Seen(r_id=r_id, t_d_s=t_d_s, lat_deg=lat_deg, lon_deg=lon_deg)
-            self._grid.setdefault((ci, cj), []).append(seen)
-            self._order.append(((ci, cj), seen))
+            self._remember(r_id, t_d_s, lat_deg, lon_deg, (ci, cj))
             if detection_id:
                 self._by_detection[detection_id] = r_id
                 self._detection_order.append((t_d_s, detection_id))

@@ -11,12 +11,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 import time
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+from tqdm import tqdm
 
 from companion.perception.detectors import BACKENDS, MODELS, load_detector
 from companion.perception.errors import PerceptionError
@@ -51,12 +53,12 @@ def bench_one(
 ) -> dict[str, Any]:
     base = load_detector(model, backend=backend, imgsz=imgsz, threads=threads)
     det: Any = TiledDetector(base) if tiled else base
-    total, net = [], []
+    total, net, cpu = [], [], []
     for i in range(warmup + frames):
         img = images[i % len(images)]
-        t0 = time.perf_counter()
+        c0, t0 = time.process_time(), time.perf_counter()
         det.detect_image(img)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         if tiled:
             crops = [
                 letterbox(
@@ -73,6 +75,7 @@ def bench_one(
         if i >= warmup:
             total.append((t1 - t0) * 1e3)
             net.append((t3 - t2) * 1e3)
+            cpu.append((c1 - c0) * 1e3)
     return {
         "model": f"{model}-tiled" if tiled else model,
         "backend": backend,
@@ -83,10 +86,23 @@ def bench_one(
         "p99_ms": float(np.percentile(total, 99)),
         "net_p50_ms": float(np.percentile(net, 50)),
         "net_p99_ms": float(np.percentile(net, 99)),
+        # CPU time of the whole process per frame: what the frame costs, whatever else
+        # runs on the host (wall time on a shared host waits for the scheduler too).
+        "cpu_p50_ms": float(np.percentile(cpu, 50)),
+        "threads": getattr(base.runner, "threads", None),
+        "load_avg_1m": _load_1m(),
     }
 
 
+def _load_1m() -> float | None:
+    try:
+        return float(os.getloadavg()[0])
+    except OSError:
+        return None
+
+
 def _plot(rows: list[dict[str, Any]], path: Path) -> None:
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib
 
     matplotlib.use("Agg")
@@ -125,15 +141,14 @@ def _run(args: argparse.Namespace) -> int:
         images[m] = [read_image(p) for p in paths]
     rows, skipped = [], []
     combos = [
-        (m, b, s, t)
+        (m, b, s, t, n)
+        for n in args.threads
         for m in args.models
         for b in args.backends
         for s in args.sizes
         for t in ((False, True) if m in TILED_MODELS and not args.no_tiles else (False,))
     ]
-    from tqdm import tqdm
-
-    for m, b, s, t in tqdm(combos, desc="bench perception", file=sys.stderr):
+    for m, b, s, t, n in tqdm(combos, desc="bench perception", file=sys.stderr):
         try:
             rows.append(
                 bench_one(
@@ -143,7 +158,7 @@ def _run(args: argparse.Namespace) -> int:
                     images[m],
                     frames=args.frames,
                     warmup=args.warmup,
-                    threads=args.threads,
+                    threads=n,
                     tiled=t,
                 )
             )
@@ -158,12 +173,14 @@ def _run(args: argparse.Namespace) -> int:
             f"(paper: body pose ~20 ms median on an A10 GPU)"
         )
         print(
-            f"{'model':<13} {'backend':<8} {'imgsz':>5} {'p50 ms':>8} {'p99 ms':>8} {'net p50':>8} {'net p99':>8}"
+            f"{'model':<13} {'backend':<8} {'thr':>3} {'imgsz':>5} {'p50 ms':>8} {'p99 ms':>8} {'net p50':>8} "
+            f"{'net p99':>8} {'cpu p50':>8} {'load':>5}"
         )
         for r in rows:
             print(
-                f"{r['model']:<13} {r['backend']:<8} {r['imgsz']:>5} {r['p50_ms']:>8.1f} {r['p99_ms']:>8.1f} "
-                f"{r['net_p50_ms']:>8.1f} {r['net_p99_ms']:>8.1f}"
+                f"{r['model']:<13} {r['backend']:<8} {r['threads'] or '-':>3} {r['imgsz']:>5} {r['p50_ms']:>8.1f} {r['p99_ms']:>8.1f} "
+                f"{r['net_p50_ms']:>8.1f} {r['net_p99_ms']:>8.1f} {r['cpu_p50_ms']:>8.1f} "
+                f"{r['load_avg_1m'] or 0:>5.1f}"
             )
         for s in skipped:
             print(f"skipped {s}")
@@ -171,6 +188,10 @@ def _run(args: argparse.Namespace) -> int:
         _plot(rows, Path(args.plot))
         print(f"plot: {args.plot}", file=sys.stderr)
     return 0
+
+
+def _threads(s: str) -> list[int | None]:
+    return [any_int(x) for x in s.split(",") if x] or [None]
 
 
 def _csv(kind: type) -> Any:
@@ -200,7 +221,10 @@ def register(subparsers: Any) -> None:
     p.add_argument("--frames", type=any_int, default=30)
     p.add_argument("--warmup", type=any_int, default=3)
     p.add_argument(
-        "--threads", type=any_int, default=None, help="ONNX Runtime threads (default: all cores)"
+        "--threads",
+        type=_threads,
+        default=[None],
+        help="comma list of ONNX Runtime intra-op threads, a row each (default: all cores)",
     )
     p.add_argument("--images", nargs="*", default=None)
     p.add_argument("--json", action="store_true")

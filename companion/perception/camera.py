@@ -23,12 +23,11 @@ from numpy.typing import NDArray
 
 from companion.perception.base import Frame
 from companion.perception.errors import FrameSourceError
+from companion.perception.sources import _cv2
 from missions.clock import Clock, SystemClock
 
 
 def _capture(source: str, target: str) -> Any:
-    from companion.perception.sources import _cv2
-
     cv2 = _cv2()
     if source == "gstreamer":
         cap = cv2.VideoCapture(target, cv2.CAP_GSTREAMER)

@@ -12,6 +12,7 @@ from companion.perception.base import Detection
 from companion.perception.detectors import BACKENDS, MODELS, load_detector
 from companion.perception.errors import PerceptionError
 from companion.perception.sources import read_image
+from companion.perception.tiling import TiledDetector
 from missions.cliutil import number
 
 
@@ -34,8 +35,6 @@ def _run(args: argparse.Namespace) -> int:
     try:
         det: Any = load_detector(args.model, backend=args.backend, imgsz=args.imgsz, conf=args.conf)
         if args.tiles:
-            from companion.perception.tiling import TiledDetector
-
             det = TiledDetector(det)
     except PerceptionError as exc:
         print(f"error: {exc}", file=sys.stderr)

@@ -37,6 +37,7 @@ def resize_bilinear(image: NDArray[np.uint8], *, width: int, height: int) -> NDA
     if (h0, w0) == (height, width):
         return image
     try:
+        # deferred: cv2 is optional (the camera extra)
         import cv2
     except ImportError:
         return _resize_bilinear_np(image, width=width, height=height)
@@ -105,8 +106,13 @@ def letterbox(
     top, bottom = round(dhf - 0.1), round(dhf + 0.1)
     left, right = round(dwf - 0.1), round(dwf + 0.1)
     resized = resize_bilinear(image, width=new_w, height=new_h)
-    out = np.full((new_h + top + bottom, new_w + left + right, image.shape[2]), PAD_VALUE, np.uint8)
-    out[top : top + new_h, left : left + new_w] = resized
+    if top == bottom == left == right == 0:
+        out = resized  # a native 640 x 512 frame needs neither resize nor pad: no copy
+    else:
+        out = np.full(
+            (new_h + top + bottom, new_w + left + right, image.shape[2]), PAD_VALUE, np.uint8
+        )
+        out[top : top + new_h, left : left + new_w] = resized
     info = Letterbox(
         orig_hw=(h0, w0),
         input_hw=(out.shape[0], out.shape[1]),
@@ -118,8 +124,17 @@ def letterbox(
     return out, info
 
 
-def to_nchw(images: list[NDArray[np.uint8]]) -> NDArray[np.float32]:
-    """Stack RGB HWC uint8 images into an N x 3 x H x W float32 batch in [0, 1]."""
-    batch = np.stack(images).transpose(0, 3, 1, 2).astype(np.float32)
-    batch /= np.float32(255.0)
-    return np.ascontiguousarray(batch)
+def to_nchw(
+    images: list[NDArray[np.uint8]], *, out: NDArray[np.float32] | None = None
+) -> NDArray[np.float32]:
+    """Stack RGB HWC uint8 images into an N x 3 x H x W float32 batch in [0, 1].
+
+    One pass per image: each is read once through a transposed view and written scaled
+    into the batch (``out`` when its shape fits, so a caller can reuse one buffer).
+    """
+    n, (h, w, c) = len(images), images[0].shape
+    if out is None or out.shape != (n, c, h, w) or out.dtype != np.float32:
+        out = np.empty((n, c, h, w), np.float32)
+    for i, im in enumerate(images):
+        np.divide(im.transpose(2, 0, 1), np.float32(255.0), out=out[i], casting="unsafe")
+    return out

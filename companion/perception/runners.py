@@ -20,6 +20,7 @@ Every runner takes an N x 3 x H x W float32 batch in [0, 1] and returns the head
 from __future__ import annotations
 
 import ast
+import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
@@ -71,15 +72,42 @@ def onnx_info(path: Path, rebuild: str = "") -> NetInfo:
     return OnnxRuntimeRunner._info(sess)
 
 
+def host_cores() -> int:
+    """CPU cores this process may run on (its affinity mask, not the machine's count)."""
+    try:
+        return max(1, len(os.sched_getaffinity(0)))
+    except AttributeError:  # not Linux
+        return max(1, os.cpu_count() or 1)
+
+
+def session_options(*, threads: int | None) -> Any:
+    """Lean ONNX Runtime options for one frame at a time on a CPU.
+
+    All graph optimisations (constant folding, Conv+activation fusion and, on x86, the
+    blocked NCHWc conv layout); one sequential stream (a YOLO graph is a chain, so an
+    inter-op pool only adds threads); ``threads`` intra-op threads (default: the cores
+    this process may use). With one thread per session, as when many SDs share a host,
+    no pool is built at all.
+    """
+    # deferred: loads onnxruntime only when needed
+    import onnxruntime as ort
+
+    opts = ort.SessionOptions()
+    opts.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+    opts.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
+    opts.inter_op_num_threads = 1
+    opts.intra_op_num_threads = threads or host_cores()
+    opts.log_severity_level = 3
+    return opts
+
+
 def _ort_session(path: Path, *, rebuild: str, threads: int | None) -> Any:
+    # deferred: loads onnxruntime only when needed
     import onnxruntime as ort
 
     if not path.is_file():
         raise WeightsError(f"model file {path} not found; rebuild it with: {rebuild}")
-    opts = ort.SessionOptions()
-    if threads:
-        opts.intra_op_num_threads = threads
-    opts.log_severity_level = 3
+    opts = session_options(threads=threads)
     try:
         return ort.InferenceSession(
             str(path), sess_options=opts, providers=["CPUExecutionProvider"]
@@ -98,7 +126,8 @@ class OnnxRuntimeRunner:
 
     def __init__(self, path: Path, *, rebuild: str = "", threads: int | None = None) -> None:
         self.path = Path(path)
-        self._sess = _ort_session(self.path, rebuild=rebuild, threads=threads)
+        self.threads = threads or host_cores()
+        self._sess = _ort_session(self.path, rebuild=rebuild, threads=self.threads)
         try:
             self.info = self._info(self._sess)
         except (KeyError, ValueError, SyntaxError) as exc:
@@ -115,6 +144,8 @@ class OnnxRuntimeRunner:
         return _parse_meta(sess.get_modelmeta().custom_metadata_map, dynamic=dynamic)
 
     def run(self, batch: NDArray[np.float32]) -> NDArray[np.float32]:
+        # A C-contiguous float32 array is handed to ONNX Runtime without a copy.
+        batch = np.ascontiguousarray(batch, dtype=np.float32)
         out: NDArray[np.float32] = self._sess.run(None, {self._input: batch})[0]
         return out
 
@@ -130,6 +161,7 @@ class TensorRTRunner:
 
     def __init__(self, engine_path: Path, *, onnx_path: Path, rebuild: str = "") -> None:
         try:
+            # deferred: tensorrt is optional (Jetson only)
             import tensorrt as trt
 
             try:
@@ -210,6 +242,7 @@ class TorchRunner:
 
     def __init__(self, pt_path: Path, *, rebuild: str = "") -> None:
         try:
+            # deferred: torch and ultralytics are optional (the train extra)
             import torch
             from ultralytics import YOLO
         except ImportError as exc:

@@ -36,6 +36,7 @@ MAX_IMAGE_PIXELS = 64_000_000
 
 def read_image(path: Path) -> NDArray[np.uint8]:
     """An image file as H x W x 3 RGB uint8; a clear error if it cannot be decoded or is too big."""
+    # deferred: loads PIL only when needed
     from PIL import Image, UnidentifiedImageError
 
     try:
@@ -134,6 +135,7 @@ class ImageFolderSource:
 
 def _cv2() -> Any:
     try:
+        # deferred: cv2 is optional (the camera extra)
         import cv2
     except ImportError as exc:
         raise BackendUnavailableError(

@@ -21,7 +21,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from companion.perception.base import Detection, Frame
-from companion.perception.detectors import YoloDetector
+from companion.perception.detectors import YoloDetector, load_detector
 from companion.perception.errors import PerceptionError
 from companion.perception.postprocess import RawDetections, decode, to_frame
 from companion.perception.preprocess import letterbox, to_nchw
@@ -176,6 +176,4 @@ def load_tiled_detector(
     model: str = "thermal", *, grid: TileGrid | None = None, **kwargs: Any
 ) -> TiledDetector:
     """:func:`~companion.perception.detectors.load_detector` (same arguments), run on tiles."""
-    from companion.perception.detectors import load_detector
-
     return TiledDetector(load_detector(model, **kwargs), grid=grid)

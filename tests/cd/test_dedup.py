@@ -45,3 +45,14 @@ def test_neighbours_across_a_grid_cell_border_are_found() -> None:
         assert d.check_and_add(r_id=f"p{i}", t_d_s=float(i), lat_deg=lat, lon_deg=lon) is None
         lat2, lon2 = destination_deg(lat, lon, bearing_deg=30.0 * i, distance_m=4.0)
         assert d.check_and_add(r_id=f"q{i}", t_d_s=float(i), lat_deg=lat2, lon_deg=lon2) == f"p{i}"
+
+
+def test_a_person_merged_once_is_found_again_from_where_they_were_seen() -> None:
+    """Two SDs 1 m apart project the same two people 4.5 m apart: all map to one request."""
+    d = Deduplicator(radius_m=5.0, window_s=120.0)
+    b = destination_deg(LAT, LON, bearing_deg=90.0, distance_m=4.5)
+    assert d.check_and_add(r_id="a", t_d_s=10.0, lat_deg=LAT, lon_deg=LON) is None
+    assert d.check_and_add(r_id="b", t_d_s=10.0, lat_deg=b[0], lon_deg=b[1]) == "a"
+    # The second drone's view of the second person: 5.5 m from the first, 1 m from itself.
+    b2 = destination_deg(*b, bearing_deg=90.0, distance_m=1.0)
+    assert d.check_and_add(r_id="c", t_d_s=11.0, lat_deg=b2[0], lon_deg=b2[1]) == "a"

@@ -44,7 +44,9 @@ class Hover:
             lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m, t_wall_s=0.0, heading_deg=heading_deg
         )
 
-    def fly(self, items: Sequence[MissionItem], *, speed_mps: float) -> None:
+    def fly(
+        self, items: Sequence[MissionItem], *, speed_mps: float, preloaded: bool = False
+    ) -> None:
         pass
 
     def telemetry(self) -> Telemetry | None:
