@@ -52,7 +52,7 @@ class Stamps(_message.Message):
     def __init__(self, mono_s: _Optional[_Mapping[str, float]] = ..., wall_s: _Optional[_Mapping[str, float]] = ...) -> None: ...
 
 class SubmitRequestRequest(_message.Message):
-    __slots__ = ("s_id", "t_d_s", "location", "detection_id", "conf", "detector", "stamps", "proposed_r_id", "attempt")
+    __slots__ = ("s_id", "t_d_s", "location", "detection_id", "conf", "detector", "stamps", "proposed_r_id", "attempt", "travel_mode")
     S_ID_FIELD_NUMBER: _ClassVar[int]
     T_D_S_FIELD_NUMBER: _ClassVar[int]
     LOCATION_FIELD_NUMBER: _ClassVar[int]
@@ -62,6 +62,7 @@ class SubmitRequestRequest(_message.Message):
     STAMPS_FIELD_NUMBER: _ClassVar[int]
     PROPOSED_R_ID_FIELD_NUMBER: _ClassVar[int]
     ATTEMPT_FIELD_NUMBER: _ClassVar[int]
+    TRAVEL_MODE_FIELD_NUMBER: _ClassVar[int]
     s_id: str
     t_d_s: float
     location: LatLon
@@ -71,7 +72,8 @@ class SubmitRequestRequest(_message.Message):
     stamps: Stamps
     proposed_r_id: str
     attempt: int
-    def __init__(self, s_id: _Optional[str] = ..., t_d_s: _Optional[float] = ..., location: _Optional[_Union[LatLon, _Mapping]] = ..., detection_id: _Optional[str] = ..., conf: _Optional[float] = ..., detector: _Optional[str] = ..., stamps: _Optional[_Union[Stamps, _Mapping]] = ..., proposed_r_id: _Optional[str] = ..., attempt: _Optional[int] = ...) -> None: ...
+    travel_mode: str
+    def __init__(self, s_id: _Optional[str] = ..., t_d_s: _Optional[float] = ..., location: _Optional[_Union[LatLon, _Mapping]] = ..., detection_id: _Optional[str] = ..., conf: _Optional[float] = ..., detector: _Optional[str] = ..., stamps: _Optional[_Union[Stamps, _Mapping]] = ..., proposed_r_id: _Optional[str] = ..., attempt: _Optional[int] = ..., travel_mode: _Optional[str] = ...) -> None: ...
 
 class SubmitRequestReply(_message.Message):
     __slots__ = ("r_id", "duplicate", "c_id_e")
@@ -84,7 +86,7 @@ class SubmitRequestReply(_message.Message):
     def __init__(self, r_id: _Optional[str] = ..., duplicate: _Optional[bool] = ..., c_id_e: _Optional[str] = ...) -> None: ...
 
 class RequestRecord(_message.Message):
-    __slots__ = ("r_id", "t_d_s", "t_e_s", "lambda_d", "lambda_s", "s_id", "c_id_e", "c_id_p", "lambda_esc", "lambda_f", "t_f_s", "ind", "len_m", "status", "safe_zone_id", "epoch", "reroutes", "stamps")
+    __slots__ = ("r_id", "t_d_s", "t_e_s", "lambda_d", "lambda_s", "s_id", "c_id_e", "c_id_p", "lambda_esc", "lambda_f", "t_f_s", "ind", "len_m", "status", "safe_zone_id", "epoch", "reroutes", "stamps", "travel_mode")
     R_ID_FIELD_NUMBER: _ClassVar[int]
     T_D_S_FIELD_NUMBER: _ClassVar[int]
     T_E_S_FIELD_NUMBER: _ClassVar[int]
@@ -103,6 +105,7 @@ class RequestRecord(_message.Message):
     EPOCH_FIELD_NUMBER: _ClassVar[int]
     REROUTES_FIELD_NUMBER: _ClassVar[int]
     STAMPS_FIELD_NUMBER: _ClassVar[int]
+    TRAVEL_MODE_FIELD_NUMBER: _ClassVar[int]
     r_id: str
     t_d_s: float
     t_e_s: float
@@ -121,22 +124,25 @@ class RequestRecord(_message.Message):
     epoch: int
     reroutes: int
     stamps: Stamps
-    def __init__(self, r_id: _Optional[str] = ..., t_d_s: _Optional[float] = ..., t_e_s: _Optional[float] = ..., lambda_d: _Optional[_Union[LatLon, _Mapping]] = ..., lambda_s: _Optional[_Iterable[_Union[LatLon, _Mapping]]] = ..., s_id: _Optional[str] = ..., c_id_e: _Optional[str] = ..., c_id_p: _Optional[str] = ..., lambda_esc: _Optional[_Iterable[_Union[LatLon, _Mapping]]] = ..., lambda_f: _Optional[_Union[LatLon, _Mapping]] = ..., t_f_s: _Optional[float] = ..., ind: _Optional[int] = ..., len_m: _Optional[float] = ..., status: _Optional[_Union[RequestStatus, str]] = ..., safe_zone_id: _Optional[str] = ..., epoch: _Optional[int] = ..., reroutes: _Optional[int] = ..., stamps: _Optional[_Union[Stamps, _Mapping]] = ...) -> None: ...
+    travel_mode: str
+    def __init__(self, r_id: _Optional[str] = ..., t_d_s: _Optional[float] = ..., t_e_s: _Optional[float] = ..., lambda_d: _Optional[_Union[LatLon, _Mapping]] = ..., lambda_s: _Optional[_Iterable[_Union[LatLon, _Mapping]]] = ..., s_id: _Optional[str] = ..., c_id_e: _Optional[str] = ..., c_id_p: _Optional[str] = ..., lambda_esc: _Optional[_Iterable[_Union[LatLon, _Mapping]]] = ..., lambda_f: _Optional[_Union[LatLon, _Mapping]] = ..., t_f_s: _Optional[float] = ..., ind: _Optional[int] = ..., len_m: _Optional[float] = ..., status: _Optional[_Union[RequestStatus, str]] = ..., safe_zone_id: _Optional[str] = ..., epoch: _Optional[int] = ..., reroutes: _Optional[int] = ..., stamps: _Optional[_Union[Stamps, _Mapping]] = ..., travel_mode: _Optional[str] = ...) -> None: ...
 
 class CdLoad(_message.Message):
-    __slots__ = ("c_id", "load_m", "active_requests", "t_wall_s")
+    __slots__ = ("c_id", "load_m", "active_requests", "t_wall_s", "omitted")
     C_ID_FIELD_NUMBER: _ClassVar[int]
     LOAD_M_FIELD_NUMBER: _ClassVar[int]
     ACTIVE_REQUESTS_FIELD_NUMBER: _ClassVar[int]
     T_WALL_S_FIELD_NUMBER: _ClassVar[int]
+    OMITTED_FIELD_NUMBER: _ClassVar[int]
     c_id: str
     load_m: float
     active_requests: int
     t_wall_s: float
-    def __init__(self, c_id: _Optional[str] = ..., load_m: _Optional[float] = ..., active_requests: _Optional[int] = ..., t_wall_s: _Optional[float] = ...) -> None: ...
+    omitted: bool
+    def __init__(self, c_id: _Optional[str] = ..., load_m: _Optional[float] = ..., active_requests: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., omitted: _Optional[bool] = ...) -> None: ...
 
 class HeartbeatRequest(_message.Message):
-    __slots__ = ("sender_id", "seq", "t_wall_s", "loads", "client_id", "term", "evicted")
+    __slots__ = ("sender_id", "seq", "t_wall_s", "loads", "client_id", "term", "evicted", "group_size")
     SENDER_ID_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     T_WALL_S_FIELD_NUMBER: _ClassVar[int]
@@ -144,6 +150,7 @@ class HeartbeatRequest(_message.Message):
     CLIENT_ID_FIELD_NUMBER: _ClassVar[int]
     TERM_FIELD_NUMBER: _ClassVar[int]
     EVICTED_FIELD_NUMBER: _ClassVar[int]
+    GROUP_SIZE_FIELD_NUMBER: _ClassVar[int]
     sender_id: str
     seq: int
     t_wall_s: float
@@ -151,10 +158,11 @@ class HeartbeatRequest(_message.Message):
     client_id: str
     term: int
     evicted: _containers.RepeatedScalarFieldContainer[str]
-    def __init__(self, sender_id: _Optional[str] = ..., seq: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., loads: _Optional[_Iterable[_Union[CdLoad, _Mapping]]] = ..., client_id: _Optional[str] = ..., term: _Optional[int] = ..., evicted: _Optional[_Iterable[str]] = ...) -> None: ...
+    group_size: int
+    def __init__(self, sender_id: _Optional[str] = ..., seq: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., loads: _Optional[_Iterable[_Union[CdLoad, _Mapping]]] = ..., client_id: _Optional[str] = ..., term: _Optional[int] = ..., evicted: _Optional[_Iterable[str]] = ..., group_size: _Optional[int] = ...) -> None: ...
 
 class HeartbeatReply(_message.Message):
-    __slots__ = ("responder_id", "seq", "t_wall_s", "load", "client_id", "term", "accepted", "reason", "sender_evicted")
+    __slots__ = ("responder_id", "seq", "t_wall_s", "load", "client_id", "term", "accepted", "reason", "sender_evicted", "relayed")
     RESPONDER_ID_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     T_WALL_S_FIELD_NUMBER: _ClassVar[int]
@@ -164,6 +172,7 @@ class HeartbeatReply(_message.Message):
     ACCEPTED_FIELD_NUMBER: _ClassVar[int]
     REASON_FIELD_NUMBER: _ClassVar[int]
     SENDER_EVICTED_FIELD_NUMBER: _ClassVar[int]
+    RELAYED_FIELD_NUMBER: _ClassVar[int]
     responder_id: str
     seq: int
     t_wall_s: float
@@ -173,7 +182,8 @@ class HeartbeatReply(_message.Message):
     accepted: bool
     reason: str
     sender_evicted: bool
-    def __init__(self, responder_id: _Optional[str] = ..., seq: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., load: _Optional[_Union[CdLoad, _Mapping]] = ..., client_id: _Optional[str] = ..., term: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., sender_evicted: _Optional[bool] = ...) -> None: ...
+    relayed: _containers.RepeatedCompositeFieldContainer[HeartbeatReply]
+    def __init__(self, responder_id: _Optional[str] = ..., seq: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., load: _Optional[_Union[CdLoad, _Mapping]] = ..., client_id: _Optional[str] = ..., term: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., sender_evicted: _Optional[bool] = ..., relayed: _Optional[_Iterable[_Union[HeartbeatReply, _Mapping]]] = ...) -> None: ...
 
 class ReassignRequest(_message.Message):
     __slots__ = ("from_c_id", "to_c_id", "r_ids", "epoch", "issued_by", "t_wall_s")
@@ -236,6 +246,20 @@ class UpdatePerimeterRequest(_message.Message):
     geojson: str
     t_wall_s: float
     def __init__(self, version_id: _Optional[str] = ..., geojson: _Optional[str] = ..., t_wall_s: _Optional[float] = ...) -> None: ...
+
+class AddSafeZoneRequest(_message.Message):
+    __slots__ = ("zone_id", "location", "name", "added_by", "t_wall_s")
+    ZONE_ID_FIELD_NUMBER: _ClassVar[int]
+    LOCATION_FIELD_NUMBER: _ClassVar[int]
+    NAME_FIELD_NUMBER: _ClassVar[int]
+    ADDED_BY_FIELD_NUMBER: _ClassVar[int]
+    T_WALL_S_FIELD_NUMBER: _ClassVar[int]
+    zone_id: str
+    location: LatLon
+    name: str
+    added_by: str
+    t_wall_s: float
+    def __init__(self, zone_id: _Optional[str] = ..., location: _Optional[_Union[LatLon, _Mapping]] = ..., name: _Optional[str] = ..., added_by: _Optional[str] = ..., t_wall_s: _Optional[float] = ...) -> None: ...
 
 class Ack(_message.Message):
     __slots__ = ("ok", "detail")
@@ -330,16 +354,18 @@ class MissionItemMsg(_message.Message):
     def __init__(self, seq: _Optional[int] = ..., command: _Optional[int] = ..., frame: _Optional[int] = ..., current: _Optional[int] = ..., autocontinue: _Optional[int] = ..., param1: _Optional[float] = ..., param2: _Optional[float] = ..., param3: _Optional[float] = ..., param4: _Optional[float] = ..., x: _Optional[int] = ..., y: _Optional[int] = ..., z: _Optional[float] = ...) -> None: ...
 
 class MissionAssignment(_message.Message):
-    __slots__ = ("sd_id", "version", "items", "speed_mps")
+    __slots__ = ("sd_id", "version", "items", "speed_mps", "preloaded")
     SD_ID_FIELD_NUMBER: _ClassVar[int]
     VERSION_FIELD_NUMBER: _ClassVar[int]
     ITEMS_FIELD_NUMBER: _ClassVar[int]
     SPEED_MPS_FIELD_NUMBER: _ClassVar[int]
+    PRELOADED_FIELD_NUMBER: _ClassVar[int]
     sd_id: str
     version: str
     items: _containers.RepeatedCompositeFieldContainer[MissionItemMsg]
     speed_mps: float
-    def __init__(self, sd_id: _Optional[str] = ..., version: _Optional[str] = ..., items: _Optional[_Iterable[_Union[MissionItemMsg, _Mapping]]] = ..., speed_mps: _Optional[float] = ...) -> None: ...
+    preloaded: bool
+    def __init__(self, sd_id: _Optional[str] = ..., version: _Optional[str] = ..., items: _Optional[_Iterable[_Union[MissionItemMsg, _Mapping]]] = ..., speed_mps: _Optional[float] = ..., preloaded: _Optional[bool] = ...) -> None: ...
 
 class FireReport(_message.Message):
     __slots__ = ("sd_id", "t_wall_s", "location", "conf", "label", "outside_by_m")
@@ -414,3 +440,71 @@ class NoEscapeRouteReport(_message.Message):
     reason: str
     t_wall_s: float
     def __init__(self, r_id: _Optional[str] = ..., s_id: _Optional[str] = ..., c_id: _Optional[str] = ..., location: _Optional[_Union[LatLon, _Mapping]] = ..., tried_zones: _Optional[_Iterable[str]] = ..., reason: _Optional[str] = ..., t_wall_s: _Optional[float] = ...) -> None: ...
+
+class RegisterRequest(_message.Message):
+    __slots__ = ("drone_id", "role", "address", "position", "ttl_s", "seq", "t_wall_s", "health")
+    DRONE_ID_FIELD_NUMBER: _ClassVar[int]
+    ROLE_FIELD_NUMBER: _ClassVar[int]
+    ADDRESS_FIELD_NUMBER: _ClassVar[int]
+    POSITION_FIELD_NUMBER: _ClassVar[int]
+    TTL_S_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    T_WALL_S_FIELD_NUMBER: _ClassVar[int]
+    HEALTH_FIELD_NUMBER: _ClassVar[int]
+    drone_id: str
+    role: str
+    address: str
+    position: LatLon
+    ttl_s: float
+    seq: int
+    t_wall_s: float
+    health: DroneHealth
+    def __init__(self, drone_id: _Optional[str] = ..., role: _Optional[str] = ..., address: _Optional[str] = ..., position: _Optional[_Union[LatLon, _Mapping]] = ..., ttl_s: _Optional[float] = ..., seq: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., health: _Optional[_Union[DroneHealth, _Mapping]] = ...) -> None: ...
+
+class PeerEntry(_message.Message):
+    __slots__ = ("drone_id", "role", "address", "position", "cert_identity", "last_seen_wall_s", "expires_in_s", "health")
+    DRONE_ID_FIELD_NUMBER: _ClassVar[int]
+    ROLE_FIELD_NUMBER: _ClassVar[int]
+    ADDRESS_FIELD_NUMBER: _ClassVar[int]
+    POSITION_FIELD_NUMBER: _ClassVar[int]
+    CERT_IDENTITY_FIELD_NUMBER: _ClassVar[int]
+    LAST_SEEN_WALL_S_FIELD_NUMBER: _ClassVar[int]
+    EXPIRES_IN_S_FIELD_NUMBER: _ClassVar[int]
+    HEALTH_FIELD_NUMBER: _ClassVar[int]
+    drone_id: str
+    role: str
+    address: str
+    position: LatLon
+    cert_identity: str
+    last_seen_wall_s: float
+    expires_in_s: float
+    health: DroneHealth
+    def __init__(self, drone_id: _Optional[str] = ..., role: _Optional[str] = ..., address: _Optional[str] = ..., position: _Optional[_Union[LatLon, _Mapping]] = ..., cert_identity: _Optional[str] = ..., last_seen_wall_s: _Optional[float] = ..., expires_in_s: _Optional[float] = ..., health: _Optional[_Union[DroneHealth, _Mapping]] = ...) -> None: ...
+
+class PeerList(_message.Message):
+    __slots__ = ("peers", "t_wall_s", "version")
+    PEERS_FIELD_NUMBER: _ClassVar[int]
+    T_WALL_S_FIELD_NUMBER: _ClassVar[int]
+    VERSION_FIELD_NUMBER: _ClassVar[int]
+    peers: _containers.RepeatedCompositeFieldContainer[PeerEntry]
+    t_wall_s: float
+    version: int
+    def __init__(self, peers: _Optional[_Iterable[_Union[PeerEntry, _Mapping]]] = ..., t_wall_s: _Optional[float] = ..., version: _Optional[int] = ...) -> None: ...
+
+class RegisterReply(_message.Message):
+    __slots__ = ("accepted", "detail", "peers")
+    ACCEPTED_FIELD_NUMBER: _ClassVar[int]
+    DETAIL_FIELD_NUMBER: _ClassVar[int]
+    PEERS_FIELD_NUMBER: _ClassVar[int]
+    accepted: bool
+    detail: str
+    peers: PeerList
+    def __init__(self, accepted: _Optional[bool] = ..., detail: _Optional[str] = ..., peers: _Optional[_Union[PeerList, _Mapping]] = ...) -> None: ...
+
+class ListPeersRequest(_message.Message):
+    __slots__ = ("requester_id", "role")
+    REQUESTER_ID_FIELD_NUMBER: _ClassVar[int]
+    ROLE_FIELD_NUMBER: _ClassVar[int]
+    requester_id: str
+    role: str
+    def __init__(self, requester_id: _Optional[str] = ..., role: _Optional[str] = ...) -> None: ...

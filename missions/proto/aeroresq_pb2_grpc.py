@@ -67,6 +67,11 @@ class CoordinatorStub:
                 request_serializer=missions_dot_proto_dot_aeroresq__pb2.UpdatePerimeterRequest.SerializeToString,
                 response_deserializer=missions_dot_proto_dot_aeroresq__pb2.Ack.FromString,
                 _registered_method=True)
+        self.AddSafeZone = channel.unary_unary(
+                '/aeroresq.v1.Coordinator/AddSafeZone',
+                request_serializer=missions_dot_proto_dot_aeroresq__pb2.AddSafeZoneRequest.SerializeToString,
+                response_deserializer=missions_dot_proto_dot_aeroresq__pb2.Ack.FromString,
+                _registered_method=True)
 
 
 class CoordinatorServicer:
@@ -108,6 +113,13 @@ class CoordinatorServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def AddSafeZone(self, request, context):
+        """live map: an operator's new refuge
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_CoordinatorServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -139,6 +151,11 @@ def add_CoordinatorServicer_to_server(servicer, server):
             'UpdatePerimeter': grpc.unary_unary_rpc_method_handler(
                     servicer.UpdatePerimeter,
                     request_deserializer=missions_dot_proto_dot_aeroresq__pb2.UpdatePerimeterRequest.FromString,
+                    response_serializer=missions_dot_proto_dot_aeroresq__pb2.Ack.SerializeToString,
+            ),
+            'AddSafeZone': grpc.unary_unary_rpc_method_handler(
+                    servicer.AddSafeZone,
+                    request_deserializer=missions_dot_proto_dot_aeroresq__pb2.AddSafeZoneRequest.FromString,
                     response_serializer=missions_dot_proto_dot_aeroresq__pb2.Ack.SerializeToString,
             ),
     }
@@ -314,6 +331,33 @@ class Coordinator:
             metadata,
             _registered_method=True)
 
+    @staticmethod
+    def AddSafeZone(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/aeroresq.v1.Coordinator/AddSafeZone',
+            missions_dot_proto_dot_aeroresq__pb2.AddSafeZoneRequest.SerializeToString,
+            missions_dot_proto_dot_aeroresq__pb2.Ack.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
 
 class ServiceDroneStub:
     """Missing associated documentation comment in .proto file."""
@@ -464,6 +508,16 @@ class BaseStationStub:
                 request_serializer=missions_dot_proto_dot_aeroresq__pb2.SubmitRequestRequest.SerializeToString,
                 response_deserializer=missions_dot_proto_dot_aeroresq__pb2.SubmitRequestReply.FromString,
                 _registered_method=True)
+        self.Register = channel.unary_unary(
+                '/aeroresq.v1.BaseStation/Register',
+                request_serializer=missions_dot_proto_dot_aeroresq__pb2.RegisterRequest.SerializeToString,
+                response_deserializer=missions_dot_proto_dot_aeroresq__pb2.RegisterReply.FromString,
+                _registered_method=True)
+        self.ListPeers = channel.unary_unary(
+                '/aeroresq.v1.BaseStation/ListPeers',
+                request_serializer=missions_dot_proto_dot_aeroresq__pb2.ListPeersRequest.SerializeToString,
+                response_deserializer=missions_dot_proto_dot_aeroresq__pb2.PeerList.FromString,
+                _registered_method=True)
 
 
 class BaseStationServicer:
@@ -500,6 +554,19 @@ class BaseStationServicer:
         context.set_details('Method not implemented!')
         raise NotImplementedError('Method not implemented!')
 
+    def Register(self, request, context):
+        """The drone registry (see RegisterRequest): register/renew, and read the live entries.
+        """
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
+    def ListPeers(self, request, context):
+        """Missing associated documentation comment in .proto file."""
+        context.set_code(grpc.StatusCode.UNIMPLEMENTED)
+        context.set_details('Method not implemented!')
+        raise NotImplementedError('Method not implemented!')
+
 
 def add_BaseStationServicer_to_server(servicer, server):
     rpc_method_handlers = {
@@ -527,6 +594,16 @@ def add_BaseStationServicer_to_server(servicer, server):
                     servicer.SubmitRequest,
                     request_deserializer=missions_dot_proto_dot_aeroresq__pb2.SubmitRequestRequest.FromString,
                     response_serializer=missions_dot_proto_dot_aeroresq__pb2.SubmitRequestReply.SerializeToString,
+            ),
+            'Register': grpc.unary_unary_rpc_method_handler(
+                    servicer.Register,
+                    request_deserializer=missions_dot_proto_dot_aeroresq__pb2.RegisterRequest.FromString,
+                    response_serializer=missions_dot_proto_dot_aeroresq__pb2.RegisterReply.SerializeToString,
+            ),
+            'ListPeers': grpc.unary_unary_rpc_method_handler(
+                    servicer.ListPeers,
+                    request_deserializer=missions_dot_proto_dot_aeroresq__pb2.ListPeersRequest.FromString,
+                    response_serializer=missions_dot_proto_dot_aeroresq__pb2.PeerList.SerializeToString,
             ),
     }
     generic_handler = grpc.method_handlers_generic_handler(
@@ -664,6 +741,60 @@ class BaseStation:
             '/aeroresq.v1.BaseStation/SubmitRequest',
             missions_dot_proto_dot_aeroresq__pb2.SubmitRequestRequest.SerializeToString,
             missions_dot_proto_dot_aeroresq__pb2.SubmitRequestReply.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def Register(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/aeroresq.v1.BaseStation/Register',
+            missions_dot_proto_dot_aeroresq__pb2.RegisterRequest.SerializeToString,
+            missions_dot_proto_dot_aeroresq__pb2.RegisterReply.FromString,
+            options,
+            channel_credentials,
+            insecure,
+            call_credentials,
+            compression,
+            wait_for_ready,
+            timeout,
+            metadata,
+            _registered_method=True)
+
+    @staticmethod
+    def ListPeers(request,
+            target,
+            options=(),
+            channel_credentials=None,
+            call_credentials=None,
+            insecure=False,
+            compression=None,
+            wait_for_ready=None,
+            timeout=None,
+            metadata=None):
+        return grpc.experimental.unary_unary(
+            request,
+            target,
+            '/aeroresq.v1.BaseStation/ListPeers',
+            missions_dot_proto_dot_aeroresq__pb2.ListPeersRequest.SerializeToString,
+            missions_dot_proto_dot_aeroresq__pb2.PeerList.FromString,
             options,
             channel_credentials,
             insecure,

@@ -46,6 +46,8 @@ class CoordinatorStub:
     GetRequest: _grpc.UnaryUnaryMultiCallable[_aeroresq_pb2.GetRequestRequest, _aeroresq_pb2.RequestRecord]
     ListRequests: _grpc.UnaryUnaryMultiCallable[_aeroresq_pb2.ListRequestsRequest, _aeroresq_pb2.ListRequestsReply]
     UpdatePerimeter: _grpc.UnaryUnaryMultiCallable[_aeroresq_pb2.UpdatePerimeterRequest, _aeroresq_pb2.Ack]
+    AddSafeZone: _grpc.UnaryUnaryMultiCallable[_aeroresq_pb2.AddSafeZoneRequest, _aeroresq_pb2.Ack]
+    """live map: an operator's new refuge"""
 
 @_typing.type_check_only
 class CoordinatorAsyncStub(CoordinatorStub):
@@ -56,6 +58,8 @@ class CoordinatorAsyncStub(CoordinatorStub):
     GetRequest: _aio.UnaryUnaryMultiCallable[_aeroresq_pb2.GetRequestRequest, _aeroresq_pb2.RequestRecord]  # type: ignore[assignment]
     ListRequests: _aio.UnaryUnaryMultiCallable[_aeroresq_pb2.ListRequestsRequest, _aeroresq_pb2.ListRequestsReply]  # type: ignore[assignment]
     UpdatePerimeter: _aio.UnaryUnaryMultiCallable[_aeroresq_pb2.UpdatePerimeterRequest, _aeroresq_pb2.Ack]  # type: ignore[assignment]
+    AddSafeZone: _aio.UnaryUnaryMultiCallable[_aeroresq_pb2.AddSafeZoneRequest, _aeroresq_pb2.Ack]  # type: ignore[assignment]
+    """live map: an operator's new refuge"""
 
 class CoordinatorServicer(metaclass=_abc_1.ABCMeta):
     @_abc_1.abstractmethod
@@ -99,6 +103,14 @@ class CoordinatorServicer(metaclass=_abc_1.ABCMeta):
         request: _aeroresq_pb2.UpdatePerimeterRequest,
         context: _ServicerContext,
     ) -> _typing.Union[_aeroresq_pb2.Ack, _abc.Awaitable[_aeroresq_pb2.Ack]]: ...
+
+    @_abc_1.abstractmethod
+    def AddSafeZone(
+        self,
+        request: _aeroresq_pb2.AddSafeZoneRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_aeroresq_pb2.Ack, _abc.Awaitable[_aeroresq_pb2.Ack]]:
+        """live map: an operator's new refuge"""
 
 def add_CoordinatorServicer_to_server(servicer: CoordinatorServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...
 
@@ -144,6 +156,9 @@ class BaseStationStub:
     NoEscapeRoute: _grpc.UnaryUnaryMultiCallable[_aeroresq_pb2.NoEscapeRouteReport, _aeroresq_pb2.Ack]
     SubmitRequest: _grpc.UnaryUnaryMultiCallable[_aeroresq_pb2.SubmitRequestRequest, _aeroresq_pb2.SubmitRequestReply]
     """Fallback intake when no coordinator answers (§3.3): the base station routes and stores."""
+    Register: _grpc.UnaryUnaryMultiCallable[_aeroresq_pb2.RegisterRequest, _aeroresq_pb2.RegisterReply]
+    """The drone registry (see RegisterRequest): register/renew, and read the live entries."""
+    ListPeers: _grpc.UnaryUnaryMultiCallable[_aeroresq_pb2.ListPeersRequest, _aeroresq_pb2.PeerList]
 
 @_typing.type_check_only
 class BaseStationAsyncStub(BaseStationStub):
@@ -154,6 +169,9 @@ class BaseStationAsyncStub(BaseStationStub):
     NoEscapeRoute: _aio.UnaryUnaryMultiCallable[_aeroresq_pb2.NoEscapeRouteReport, _aeroresq_pb2.Ack]  # type: ignore[assignment]
     SubmitRequest: _aio.UnaryUnaryMultiCallable[_aeroresq_pb2.SubmitRequestRequest, _aeroresq_pb2.SubmitRequestReply]  # type: ignore[assignment]
     """Fallback intake when no coordinator answers (§3.3): the base station routes and stores."""
+    Register: _aio.UnaryUnaryMultiCallable[_aeroresq_pb2.RegisterRequest, _aeroresq_pb2.RegisterReply]  # type: ignore[assignment]
+    """The drone registry (see RegisterRequest): register/renew, and read the live entries."""
+    ListPeers: _aio.UnaryUnaryMultiCallable[_aeroresq_pb2.ListPeersRequest, _aeroresq_pb2.PeerList]  # type: ignore[assignment]
 
 class BaseStationServicer(metaclass=_abc_1.ABCMeta):
     @_abc_1.abstractmethod
@@ -191,5 +209,20 @@ class BaseStationServicer(metaclass=_abc_1.ABCMeta):
         context: _ServicerContext,
     ) -> _typing.Union[_aeroresq_pb2.SubmitRequestReply, _abc.Awaitable[_aeroresq_pb2.SubmitRequestReply]]:
         """Fallback intake when no coordinator answers (§3.3): the base station routes and stores."""
+
+    @_abc_1.abstractmethod
+    def Register(
+        self,
+        request: _aeroresq_pb2.RegisterRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_aeroresq_pb2.RegisterReply, _abc.Awaitable[_aeroresq_pb2.RegisterReply]]:
+        """The drone registry (see RegisterRequest): register/renew, and read the live entries."""
+
+    @_abc_1.abstractmethod
+    def ListPeers(
+        self,
+        request: _aeroresq_pb2.ListPeersRequest,
+        context: _ServicerContext,
+    ) -> _typing.Union[_aeroresq_pb2.PeerList, _abc.Awaitable[_aeroresq_pb2.PeerList]]: ...
 
 def add_BaseStationServicer_to_server(servicer: BaseStationServicer, server: _typing.Union[_grpc.Server, _aio.Server]) -> None: ...

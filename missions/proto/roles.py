@@ -49,6 +49,7 @@ ROLE_TABLE: Mapping[str, Rule] = {
     f"{_PKG}Coordinator/GetRequest": _rule("cd,bs"),
     f"{_PKG}Coordinator/ListRequests": _rule("cd,bs"),
     f"{_PKG}Coordinator/UpdatePerimeter": _rule("bs"),
+    f"{_PKG}Coordinator/AddSafeZone": _rule("bs"),  # the live map (the base station)
     f"{_PKG}ServiceDrone/Heartbeat": _rule("cd", "sender_id"),
     f"{_PKG}ServiceDrone/AssignMission": _rule("bs"),
     f"{_PKG}BaseStation/ReportFire": _rule("sd", "sd_id"),
@@ -57,6 +58,9 @@ ROLE_TABLE: Mapping[str, Rule] = {
     f"{_PKG}BaseStation/NoEscapeRoute": _rule("cd", "c_id"),
     # Fallback intake: an SD that no CD answers submits to the base station.
     f"{_PKG}BaseStation/SubmitRequest": _rule("sd", "s_id"),
+    # The drone registry: a drone registers only itself; drones and operators read it.
+    f"{_PKG}BaseStation/Register": _rule("cd,sd", "drone_id"),
+    f"{_PKG}BaseStation/ListPeers": _rule("cd,sd,bs", "requester_id"),
 }
 
 

@@ -19,9 +19,10 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from concurrent import futures
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,7 @@ from typing import Any, NoReturn
 import grpc
 
 from missions.errors import AeroResQError, MissingDataError
+from missions.proto import aeroresq_pb2 as pb
 from missions.proto.limits import check_message
 from missions.proto.roles import Caller, caller_from_pem, check_call
 
@@ -59,8 +61,6 @@ SERVER_OPTIONS: list[tuple[str, Any]] = [
 
 def write_atomic_text(path: str | Path, text: str) -> None:
     """Replace ``path`` with ``text`` in one step (port and status files a launcher polls)."""
-    import os
-
     tmp = f"{path}.tmp{os.getpid()}"
     with open(tmp, "w") as fh:
         fh.write(text)
@@ -364,3 +364,8 @@ def require_all(context: grpc.ServicerContext, field: str, values: Sequence[str]
         if not v.strip():
             abort_invalid(context, f"{field}[{i}]", "must not be empty")
     return out
+
+
+def merged_loads(last: Mapping[str, pb.CdLoad], loads: Iterable[pb.CdLoad]) -> dict[str, pb.CdLoad]:
+    """The load list after a beat: its members, each omitted entry kept as heard before."""
+    return {ld.c_id: last.get(ld.c_id, ld) if ld.omitted else ld for ld in loads}
