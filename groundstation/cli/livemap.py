@@ -7,13 +7,12 @@ import signal
 import threading
 from typing import Any
 
+from groundstation.livemap.app import add_map_args, announce, map_config, start_follow, start_replay
 from missions.cliutil import positive_float
+from missions.errors import InputError
 
 
 def _map(args: argparse.Namespace) -> int:
-    from groundstation.livemap.app import announce, map_config, start_follow, start_replay
-    from missions.errors import InputError
-
     if bool(args.replay) == bool(args.follow):
         raise InputError(
             "give one of --replay OUT (a finished run) or --follow OUT (a running one)"
@@ -34,8 +33,6 @@ def _map(args: argparse.Namespace) -> int:
 
 
 def register(subparsers: Any) -> None:
-    from groundstation.livemap.app import add_map_args
-
     p = subparsers.add_parser(
         "map",
         help="the operator's live map of an emulation (--follow: running, --replay: finished)",

@@ -8,8 +8,10 @@ route whose remaining part ends in the disc is replanned to another zone (the st
 the new route, ``reroutes + 1``). Opening sends the version without that disc: new
 requests may go there again; routes already moved are not moved back.
 
-Adding a zone is shown on the map and logged, but the CDs' planners take their safe zones
-at start and no RPC adds one, so the reply says the coordinators do not use it yet.
+Adding a zone goes to every CD as ``AddSafeZone``: each snaps it to its ground map
+(:mod:`companion.cd.zones`), routes new requests there where it is the better refuge, and
+reroutes every ACTIVE request it owns for which it now is. A zone no CD could take (inside
+the fire, off the ground map) is refused and not drawn.
 
 Every action is logged with who did it: the map's event timeline, and a JSON line in
 ``log_path`` (an emulation's ``events/operator.jsonl``, which a replay shows).
@@ -27,9 +29,14 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from shapely import affinity
+from shapely.geometry import Point
+from shapely.ops import unary_union
+
 from groundstation.livemap.state import LiveState, SafeZoneView
 from missions.errors import AeroResQError, InputError
-from missions.perimeter import Perimeter, perimeters_from_geojson
+from missions.perimeter import Perimeter, as_multipolygon, perimeters_from_geojson
+from missions.proto import aeroresq_pb2 as pb
 
 log = logging.getLogger(__name__)
 CLOSED_RADIUS_M = 250.0  # the no-go disc over a closed zone (more than the planners' snap)
@@ -43,19 +50,12 @@ def closure_perimeter(
     fire: Perimeter, closed: Mapping[str, tuple[float, float]], *, radius_m: float
 ) -> Perimeter:
     """``fire`` plus a disc of ``radius_m`` over each closed zone ((lat, lon)), as a new version."""
-    from shapely.geometry import Point
-    from shapely.ops import unary_union
-
-    from missions.perimeter import as_multipolygon
-
     discs = []
     for lat, lon in closed.values():
         # a circle in degrees, stretched in longitude for the latitude
         r_lat = radius_m / 111_320.0
         r_lon = r_lat / max(0.1, math.cos(math.radians(lat)))
         c = Point(lon, lat).buffer(1.0, 32)
-        from shapely import affinity
-
         discs.append(affinity.scale(c, xfact=r_lon, yfact=r_lat, origin=(lon, lat)))
     geom = as_multipolygon(unary_union([fire.geometry, *discs]))
     tag = "+closed:" + ",".join(sorted(closed)) if closed else "+open"
@@ -114,22 +114,48 @@ class SafeZoneActions:
             raise InputError("a new safe zone needs numeric 'lat' and 'lon'") from None
         if not (-90 <= lat <= 90 and -180 <= lon <= 180):
             raise InputError(f"safe zone at ({lat}, {lon}) is not a position")
+        name = str(body.get("name", ""))
         with self._lock:
             self._added += 1
             zid = str(body.get("id") or f"op{self._added}")
+            while not body.get("id") and zid in self.state.safe_zones:
+                self._added += 1
+                zid = f"op{self._added}"
             if zid in self.state.safe_zones:
                 raise InputError(f"safe zone {zid!r} exists")
+            targets = dict(self.targets())
+            if not targets:
+                raise ActionError("no coordinator to send the new safe zone to")
+            msg = _add_zone_msg(zid, lat=lat, lon=lon, name=name, who=who)
+            with ThreadPoolExecutor(max_workers=len(targets)) as pool:
+                futs = {
+                    c: pool.submit(self._call, t, "AddSafeZone", msg) for c, t in targets.items()
+                }
+                replies = {c: f.result() for c, f in futs.items()}
+            took = [c for c, r in replies.items() if r["ok"]]
+            if not took:
+                why = "; ".join(f"{c}: {r['detail']}" for c, r in replies.items())
+                raise InputError(f"no coordinator took safe zone {zid}: {why}")
             with self.state.lock():
                 self.state.safe_zones[zid] = SafeZoneView(
-                    id=zid, lat=lat, lon=lon, name=str(body.get("name", "")), added_by=who
+                    id=zid, lat=lat, lon=lon, name=name, added_by=who
                 )
             self.state.touch_meta()
+        rerouted = sum(r.get("rerouted", 0) for r in replies.values() if r["ok"])
+        failed = [c for c in replies if c not in took]
         text = (
-            f"{who} added safe zone {zid} at {lat:.5f}, {lon:.5f} (on the map only: the "
-            "coordinators' planners take their zones at start, no RPC adds one)"
+            f"{who} added safe zone {zid} at {lat:.5f}, {lon:.5f}: taken by {len(took)} CDs, "
+            f"{rerouted} evacuees rerouted"
+            + (f"; not taken by: {', '.join(failed)}" if failed else "")
         )
-        self._log("add", who, text, zone=zid, lat=lat, lon=lon)
-        return {"zone": zid, "sent_to": [], "text": text}
+        self._log("add", who, text, zone=zid, lat=lat, lon=lon, rerouted=rerouted, replies=replies)
+        return {
+            "zone": zid,
+            "sent_to": took,
+            "rerouted": rerouted,
+            "replies": replies,
+            "text": text,
+        }
 
     def _set(self, zone_id: str, *, open_: bool, who: str) -> dict[str, Any]:
         st = self.state
@@ -185,24 +211,26 @@ class SafeZoneActions:
             return {c: f.result() for c, f in futs.items()}
 
     def _one(self, target: str, version: Perimeter, text: str) -> dict[str, Any]:
+        msg = pb.UpdatePerimeterRequest(
+            version_id=version.version_id,
+            geojson=text,
+            t_wall_s=version.time_utc.timestamp() if version.time_utc else 0.0,
+        )
+        return self._call(target, "UpdatePerimeter", msg)
+
+    def _call(self, target: str, rpc: str, msg: Any) -> dict[str, Any]:
+        """One Coordinator RPC answering an Ack: its outcome and the CD's count of reroutes."""
+        # deferred: loads cryptography, grpc only when needed
         import grpc
 
-        from missions.proto import aeroresq_pb2 as pb
         from missions.proto import aeroresq_pb2_grpc as pbg
         from missions.proto.rpc import make_channel
 
         t0 = time.monotonic()
         ch = make_channel(target, tls=self.tls)
-        stub_cls: Any = pbg.CoordinatorStub  # typed or untyped stubs, depending on the generator
+        stub: Any = pbg.CoordinatorStub(ch)  # typed or untyped stubs, depending on the generator
         try:
-            ack = stub_cls(ch).UpdatePerimeter(
-                pb.UpdatePerimeterRequest(
-                    version_id=version.version_id,
-                    geojson=text,
-                    t_wall_s=version.time_utc.timestamp() if version.time_utc else 0.0,
-                ),
-                timeout=self.timeout_s,
-            )
+            ack = getattr(stub, rpc)(msg, timeout=self.timeout_s)
             detail = str(ack.detail)
             return {
                 "ok": bool(ack.ok),
@@ -233,6 +261,16 @@ class SafeZoneActions:
                     )
                     + "\n"
                 )
+
+
+def _add_zone_msg(zone_id: str, *, lat: float, lon: float, name: str, who: str) -> Any:
+    return pb.AddSafeZoneRequest(
+        zone_id=zone_id,
+        location=pb.LatLon(lat_deg=lat, lon_deg=lon),
+        name=name,
+        added_by=who,
+        t_wall_s=time.time(),
+    )
 
 
 def _count(detail: str, word: str) -> int:

@@ -8,6 +8,8 @@ import logging
 from pathlib import Path
 from typing import Any
 
+from groundstation.livemap.basemap import roads_geojson
+from groundstation.livemap.follow import Follow
 from groundstation.livemap.server import LiveMapServer, MapConfig
 from groundstation.livemap.state import LiveState
 
@@ -38,10 +40,9 @@ def basemap_loader(groundmap: str | Path | None, fire: str | None) -> Any:
     """A callable returning the roads GeoJSON (built on first page load), or None."""
 
     def load() -> dict[str, Any]:
-        from groundstation.livemap.basemap import roads_geojson
-
         path = groundmap
         if path is None and fire:
+            # deferred: loads networkx, scipy, shapely only when needed
             from groundstation.groundmap import ensure_groundmap
 
             path = ensure_groundmap(fire, progress=False)
@@ -81,6 +82,7 @@ def start_replay(
     groundmap: str | Path | None = None,
 ) -> tuple[LiveMapServer, Any]:
     """Serve a replay of ``out``; returns (server, replay), both started."""
+    # deferred: loads scipy, shapely only when needed
     from groundstation.livemap.replay import Replay
 
     state = LiveState(title=f"AeroResQ replay: {Path(out).name}")
@@ -100,8 +102,8 @@ def start_follow(
     out: str | Path, cfg: MapConfig, *, groundmap: str | Path | None = None
 ) -> tuple[LiveMapServer, Any]:
     """Serve the map of the emulation running into ``out``; returns (server, follower)."""
+    # deferred: loads shapely, cryptography, grpc only when needed
     from groundstation.livemap.actions import SafeZoneActions
-    from groundstation.livemap.follow import Follow
     from missions.proto.rpc import FleetTLS
 
     state = LiveState(title=f"AeroResQ emulation: {Path(out).name}")

@@ -17,6 +17,7 @@ def roads_geojson(groundmap: str | Path) -> dict[str, Any]:
     Each feature is a MultiLineString of one highway class, ``[lon, lat]`` to 5 decimals
     (about a metre), so the page draws thousands of edges without a tile server.
     """
+    # deferred: loads scipy, shapely only when needed
     from companion.escape.groundmap import load_groundmap
 
     gm = load_groundmap(groundmap)

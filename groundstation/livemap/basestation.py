@@ -7,20 +7,20 @@ evacuees appear where a feed gives them (an emulation's ``--map``, a replay).
 
 from __future__ import annotations
 
+import json
+import time
 from typing import Any
 
 from groundstation.livemap.app import announce, basemap_loader
 from groundstation.livemap.outdir import load_safe_zones, mark_burnt, perimeter_features
 from groundstation.livemap.server import LiveMapServer, MapConfig
 from groundstation.livemap.state import LiveState
+from missions.fires import safe_zones_path
 from missions.perimeter import Perimeter
 
 
 def attach_map(svc: Any, cfg: MapConfig, *, perimeter: Perimeter | None) -> LiveMapServer:
     """Serve a map fed by ``svc`` (a BaseStationService): its fire reports and lost drones."""
-    import json
-    import time
-
     state = LiveState(title="AeroResQ base station")
     t0 = time.time()
     fire = perimeter.fire.lower() if perimeter is not None else None
@@ -29,8 +29,6 @@ def attach_map(svc: Any, cfg: MapConfig, *, perimeter: Perimeter | None) -> Live
         known = fire if fire in ("paradise", "palisades") else None
         state.set_perimeters(perimeter_features(known, feature), in_force=perimeter.version_id)
         if known:
-            from missions.fires import safe_zones_path
-
             state.set_safe_zones(load_safe_zones(safe_zones_path(known)))
             mark_burnt(state)
     chained_fire, chained_lost = svc.on_fire_report, svc.on_lost_drone

@@ -6,7 +6,9 @@ to a headless Chromium by the real server: every drone moves each tick and
 ``--moving`` of the evacuees walk, so every push message carries all drones and that
 share of evacuees. In the page, ``requestAnimationFrame`` stamps every frame while the
 pushes arrive; the bench prints the frame intervals (p50/p95/p99/max, frames per
-second), the page's own draw time per frame, and the size of one push message.
+second), the page's own draw time per frame, the update latency (the server's send time
+of a push, ``t_wall_ms``, to the first animation frame after the page drew it: same host,
+same clock) and the size of one push message. Pushes come every ``--period-s`` (1 Hz).
 A frame interval of 16.7 ms is 60 fps; above 50 ms a user sees stutter.
 """
 
@@ -21,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from groundstation.livemap.browser import headless_chromium
 from groundstation.livemap.server import LiveMapServer, MapConfig, bundle_missing
 from groundstation.livemap.state import LiveState, SafeZoneView
 from missions.cliutil import number, positive_float, positive_int
@@ -102,20 +105,24 @@ def pct(a: list[float], q: float) -> float:
 
 
 def run_bench(
-    *, n_drones: int, n_evacuees: int, route_points: int, moving: float, seconds: float
+    *,
+    n_drones: int,
+    n_evacuees: int,
+    route_points: int,
+    moving: float,
+    seconds: float,
+    period_s: float = 1.0,
 ) -> dict[str, Any]:
-    from groundstation.livemap.browser import headless_chromium
-
     why = bundle_missing()
     if why:
         raise MissingDataError(why)
     st, rng = synthetic_state(n_drones=n_drones, n_evacuees=n_evacuees, route_points=route_points)
-    server = LiveMapServer(st, MapConfig(listen="127.0.0.1:0", tick_s=0.5)).start()
+    server = LiveMapServer(st, MapConfig(listen="127.0.0.1:0", tick_s=period_s)).start()
     stop = threading.Event()
     push = threading.Thread(
         target=_pusher,
         args=(st, rng),
-        kwargs={"moving": moving, "stop": stop, "period_s": 0.5},
+        kwargs={"moving": moving, "stop": stop, "period_s": period_s},
         daemon=True,
     )
     driver = headless_chromium()
@@ -128,7 +135,7 @@ def run_bench(
             time.sleep(0.2)
         load_s = time.monotonic() - t0
         push.start()
-        time.sleep(2.0)  # the first push messages
+        time.sleep(2.0 * period_s + 1.0)  # the first push messages
         driver.execute_script("window.livemap.startRecording()")
         time.sleep(seconds)
         rec = driver.execute_script("return window.livemap.stopRecording()")
@@ -171,10 +178,25 @@ def run_bench(
             "p99": pct(rec["draw_ms"], 99),
             "n": len(rec["draw_ms"]),
         },
+        # server sent the push -> the first frame after the page drew it (same host clock)
+        "update_latency_ms": {
+            "p50": pct(rec["latency_ms"], 50),
+            "p95": pct(rec["latency_ms"], 95),
+            "max": pct(rec["latency_ms"], 100),
+            "n": len(rec["latency_ms"]),
+        },
+        # the page's part: message received -> the first frame after it was drawn
+        "page_latency_ms": {"p50": pct(rec["page_ms"], 50), "p95": pct(rec["page_ms"], 95)},
+        "period_s": period_s,
+        "routes_drawn": rec["routes_drawn"],
         "panning": {
             "fps": round(len(pan["frames"]) / seconds, 1),
             "frame_interval_ms": {"p50": pct(pdt, 50), "p95": pct(pdt, 95), "p99": pct(pdt, 99)},
             "draw_ms": {"p50": pct(pan["draw_ms"], 50), "p99": pct(pan["draw_ms"], 99)},
+            "update_latency_ms": {
+                "p50": pct(pan["latency_ms"], 50),
+                "p95": pct(pan["latency_ms"], 95),
+            },
         },
         "push_updates_seen": rec["updates"],
         "push_message_kb": round(len(json.dumps(msg)) / 1024, 1),
@@ -189,12 +211,15 @@ def _bench(args: argparse.Namespace) -> int:
         route_points=args.route_points,
         moving=args.moving,
         seconds=args.seconds,
+        period_s=args.period_s,
     )
     fi = res["frame_interval_ms"]
     print(
         f"{res['drones']} drones, {res['evacuees']} evacuees: {res['fps']} fps, frame interval "
         f"p50 {fi['p50']} / p95 {fi['p95']} / p99 {fi['p99']} / max {fi['max']} ms, draw p50 "
-        f"{res['draw_ms']['p50']} ms, {res['push_updates_seen']} pushes of {res['push_message_kb']} kB; "
+        f"{res['draw_ms']['p50']} ms, update latency p50 {res['update_latency_ms']['p50']} / p95 "
+        f"{res['update_latency_ms']['p95']} ms, {res['push_updates_seen']} pushes of "
+        f"{res['push_message_kb']} kB; "
         f"panning: {res['panning']['fps']} fps, frame p50 {res['panning']['frame_interval_ms']['p50']} / "
         f"p95 {res['panning']['frame_interval_ms']['p95']} ms, draw p50 {res['panning']['draw_ms']['p50']} ms"
     )
@@ -219,4 +244,7 @@ def register(subparsers: Any) -> None:
         help="share of evacuees moving per push",
     )
     p.add_argument("--seconds", type=positive_float, default=15.0, help="recording time")
+    p.add_argument(
+        "--period-s", type=positive_float, default=1.0, help="push period (1 Hz: the fleet's)"
+    )
     p.set_defaults(func=_bench)

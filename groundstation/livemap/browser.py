@@ -22,6 +22,7 @@ def chromium_paths() -> tuple[str, str] | None:
 def headless_chromium(*, width: int = 1400, height: int = 900) -> Any:
     """A selenium WebDriver on the system's headless Chromium (never a downloaded browser)."""
     try:
+        # deferred: selenium is optional (the dev extra)
         from selenium import webdriver
         from selenium.webdriver.chrome.service import Service
     except ImportError as exc:

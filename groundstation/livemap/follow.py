@@ -8,6 +8,7 @@ stores (the URIs in the telemetry's ``start`` line) for positions, states, owner
 
 from __future__ import annotations
 
+import json
 import logging
 import threading
 import time
@@ -54,8 +55,6 @@ class Follow:
 
     def targets(self) -> dict[str, str]:
         """c_id -> host:port of every CD not lost (for the operator's actions)."""
-        import json
-
         try:
             coords = json.loads((self.out / "coordinators.json").read_text())
         except (OSError, ValueError):
@@ -95,6 +94,7 @@ class Follow:
                 mark_burnt(self.state)
 
     def _poll_store(self) -> None:
+        # deferred: loads cryptography, grpc, scipy, ... only when needed
         from companion.cd.runtime import open_request_store
 
         uris = self.feed.config.get("store_uris") or {}

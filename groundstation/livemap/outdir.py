@@ -95,6 +95,7 @@ def _read_json(path: Path) -> Any:
 
 
 def load_safe_zones(path: str | Path) -> list[SafeZoneView]:
+    # deferred: loads scipy, shapely only when needed
     from companion.escape.safezones import load_safe_zones as _load
 
     return [SafeZoneView(id=z.id, lat=z.lat_deg, lon=z.lon_deg, name=z.name) for z in _load(path)]
@@ -105,6 +106,7 @@ def perimeter_features(fire: str | None, in_force: dict[str, Any] | None) -> lis
     feats: list[dict[str, Any]] = []
     if fire:
         try:
+            # deferred: loads shapely only when needed
             from missions.fires import fire_versions
 
             feats = [json.loads(json.dumps(p.to_feature())) for p in fire_versions(fire)]
@@ -166,6 +168,7 @@ class OutDirFeed:
         )
         zones_path = safe_zones or self.config.get("extra", {}).get("safe_zones")
         if zones_path is None and fire:
+            # deferred: loads shapely only when needed
             from missions.fires import safe_zones_path
 
             try:
@@ -269,6 +272,7 @@ class OutDirFeed:
                 "c_id_e": rec.get("c_id", ""),
                 "len_m": float(rec.get("len_m") or 0.0),
                 "safe_zone_id": rec.get("safe_zone_id"),
+                "mode": rec.get("travel_mode") or None,  # older logs: unknown
                 "t_d_s": tb.fleet_s(float(rec["t_d_s"])) if tb and rec.get("t_d_s") else t,
                 "t_e_s": tb.fleet_s(float(rec["t_e_s"])) if tb and rec.get("t_e_s") else t,
             }
@@ -429,6 +433,7 @@ class OutDirFeed:
                 and ev.c_id == r.c_id_p
                 and ev.route == route
                 and ev.reroutes == r.reroutes
+                and ev.mode == (r.travel_mode or ev.mode)
             ):
                 continue
             n += 1
@@ -446,6 +451,7 @@ class OutDirFeed:
                 len_m=r.len_m,
                 safe_zone_id=r.safe_zone_id,
                 reroutes=r.reroutes,
+                mode=r.travel_mode or (ev.mode if ev else None),
                 t_d_s=tb.fleet_s(r.t_d_s) if tb else 0.0,
                 t_e_s=tb.fleet_s(r.t_e_s) if tb and r.t_e_s else None,
             )
@@ -486,6 +492,7 @@ def mark_burnt(st: LiveState) -> None:
     feat = st.perimeter()
     if feat is None:
         return
+    # deferred: loads shapely only when needed
     from shapely.geometry import Point, shape
 
     geom = shape(feat["geometry"])

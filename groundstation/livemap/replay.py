@@ -101,6 +101,7 @@ class Replay:
     def _final_routes(
         self, uris: dict[str, str]
     ) -> dict[str, tuple[list[LatLon], np.ndarray[Any, np.dtype[np.float64]]]]:
+        # deferred: loads cryptography, grpc only when needed
         from companion.cd.runtime import open_request_store
 
         routes: dict[str, tuple[list[LatLon], np.ndarray[Any, np.dtype[np.float64]]]] = {}

@@ -336,6 +336,7 @@ def _make_handler(srv: LiveMapServer) -> type[BaseHTTPRequestHandler]:
                     rev, seq = msg["rev"], seq + len(msg["events"])
                     if "meta" in msg:
                         meta = msg["rev"]
+                    msg["t_wall_ms"] = round(time.time() * 1e3, 1)  # the page's update latency
                     self.wfile.write(
                         b"data: " + json.dumps(msg, separators=(",", ":")).encode() + b"\n\n"
                     )

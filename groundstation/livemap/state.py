@@ -295,8 +295,10 @@ class LiveState:
     def panels(self) -> dict[str, Any]:
         with self._lock:
             counts = dict.fromkeys(EVACUEE_STATES, 0)
+            modes = {"foot": 0, "car": 0, "unknown": 0}
             for e in self.evacuees.values():
                 counts[e.state] = counts.get(e.state, 0) + 1
+                modes[e.mode if e.mode in modes else "unknown"] += 1
             lat = {k: list(v) for k, v in self._latency.items()}
             lost = sum(1 for d in self.drones.values() if d.lost)
             outcomes = dict(self.outcomes)
@@ -312,6 +314,7 @@ class LiveState:
                 }
         return {
             "counts": {**counts, "total": sum(counts.values())},
+            "modes": modes,
             "latency_ms": latency,
             "outcomes": {
                 **outcomes,

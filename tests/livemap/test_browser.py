@@ -1,7 +1,7 @@
 """The live map in headless Chromium, on a real SMALL emulation (live) and then its replay.
 
 One emulation (Paradise 07:45, SMALL, 300 s survey, a CD killed at 60 s) serves every test: the live
-page while the fleet works, the operator closing a safe zone from the page, then a replay
+page while the fleet works, the operator closing a safe zone and adding one from the page, then a replay
 of the finished run's event logs. Screenshots go to out/test-artifacts/.
 """
 
@@ -95,6 +95,10 @@ def _counts_match(driver: Any, base: str) -> dict[str, Any] | None:
         "evacuees": len(st["evacuees"]),
         "routes": sum(1 for e in st["evacuees"] if len(e["route"]) >= 2),
         "lost": sum(1 for d in st["drones"] if d["lost"]),
+        "modes": {
+            m: sum(1 for e in st["evacuees"] if (e["mode"] or "unknown") == m)
+            for m in ("foot", "car", "unknown")
+        },
     }
     got = {k: page[k] for k in want}
     return got if got == want else None
@@ -132,6 +136,8 @@ def test_live_page_layers_match_the_state_api(emulation: dict[str, Any], driver:
     got = wait_for(lambda: _counts_match(driver, base), timeout_s=60, what="page == /api/state")
     assert got["drones"] == 13  # SMALL: 3 CDs + 10 SDs
     assert got["evacuees"] > 0 and got["routes"] > 0
+    # every request's travel mode came with it (the SDs send it): none unknown, some by car
+    assert got["modes"]["unknown"] == 0 and got["modes"]["car"] > 0
     # the roads came from the ground map, the fire version in force is drawn
     n_roads = driver.execute_script(
         "let n = 0; window.livemap.map.eachLayer(l => { if (l.feature && l.feature.properties"
@@ -191,6 +197,59 @@ def test_closing_a_safe_zone_in_the_page_reroutes_a_request_in_the_store(
     assert zone in (out / "events" / "operator.jsonl").read_text()
     time.sleep(1.5)
     screenshot(driver, "livemap_live.png")
+    assert console_errors(driver) == []
+
+
+def test_adding_a_safe_zone_in_the_page_reroutes_a_request_to_it(
+    emulation: dict[str, Any], driver: Any
+) -> None:
+    from selenium.webdriver.common.action_chains import ActionChains
+
+    from companion.cd.runtime import open_request_store
+
+    base, out = emulation["base"], emulation["out"]
+    _open(driver, base)
+    store = open_request_store(f"sqlite:{out / 'store' / 'fleet.sqlite'}")
+    try:
+        ahead = [
+            r for r in store.list() if r.status.value == "ACTIVE" and len(r.lambda_esc) - r.ind >= 6
+        ]
+        assert ahead
+        # the new zone: a road node two thirds along the longest way still ahead of someone
+        r = max(ahead, key=lambda q: len(q.lambda_esc) - q.ind)
+        lat, lon = r.lambda_esc[r.ind + 2 * (len(r.lambda_esc) - r.ind) // 3]
+        driver.execute_script(
+            "window.livemap.map.setView([arguments[0], arguments[1]], 16)", lat, lon
+        )
+        time.sleep(0.5)
+        pt = driver.execute_script(
+            "const p = window.livemap.map.latLngToContainerPoint([arguments[0], arguments[1]]);"
+            " return [p.x, p.y]",
+            lat,
+            lon,
+        )
+        m = driver.find_element("id", "map")
+        driver.find_element("id", "add-zone").click()
+        ActionChains(driver).move_to_element_with_offset(
+            m, int(pt[0] - m.size["width"] / 2), int(pt[1] - m.size["height"] / 2)
+        ).click().perform()
+        added = wait_for(
+            lambda: [z for z in _api(base, "/api/state")["safe_zones"] if z["added_by"]],
+            timeout_s=60,
+            what="the added zone in the state",
+        )
+        zid = added[0]["id"]
+
+        def rerouted() -> list[str]:
+            return [q.r_id for q in store.list() if q.safe_zone_id == zid and q.reroutes >= 1]
+
+        assert wait_for(rerouted, timeout_s=60, what=f"a request rerouted to {zid}")
+    finally:
+        store.close()
+    ops = [e for e in _api(base, "/api/events?since=0")["events"] if e["kind"] == "operator"]
+    assert ops[-1]["who"] == "operator" and f"added safe zone {zid}" in ops[-1]["text"]
+    assert "evacuees rerouted" in ops[-1]["text"]
+    screenshot(driver, "livemap_added_zone.png")
     assert console_errors(driver) == []
 
 

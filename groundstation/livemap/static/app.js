@@ -13,6 +13,7 @@
     drones: new Map(), evacuees: new Map(), perimeters: [], perimeterId: null, safeZones: [],
     fireReports: [], events: [], segments: {}, rev: 0, seq: 0, meta: 0, t_s: 0, clock: {},
     panels: {}, cdIndex: new Map(), updates: 0, frameTimes: [], drawMs: [], recording: false,
+    latencyMs: [], pageMs: [], routesDrawn: 0, routeOwner: null,
   };
 
   const map = L.map("map", { preferCanvas: true, zoomAnimation: false, fadeAnimation: false });
@@ -31,31 +32,7 @@
     return [t.x, t.y];
   }
 
-  // ---- the dynamic canvas -----------------------------------------------------------------
-  const Dyn = L.Layer.extend({
-    onAdd(m) {
-      this._c = L.DomUtil.create("canvas", "leaflet-layer");
-      this._c.style.pointerEvents = "none";
-      m.getPanes().overlayPane.appendChild(this._c);
-      m.on("move zoom resize viewreset", this._reset, this);
-      this._reset();
-    },
-    onRemove(m) { L.DomUtil.remove(this._c); m.off("move zoom resize viewreset", this._reset, this); },
-    _reset() {
-      const size = map.getSize();
-      const tl = map.containerPointToLayerPoint([0, 0]);
-      L.DomUtil.setPosition(this._c, tl);
-      const r = window.devicePixelRatio || 1;
-      if (this._c.width !== size.x * r || this._c.height !== size.y * r) {
-        this._c.width = size.x * r; this._c.height = size.y * r;
-        this._c.style.width = size.x + "px"; this._c.style.height = size.y + "px";
-      }
-      dirty = true;
-    },
-  });
-  const dyn = new Dyn();
-  let dirty = true;
-
+  // container pixels of zoom-0 Mercator positions (clicks, tests)
   function view() {
     const z = map.getZoom();
     const k = 256 * Math.pow(2, z);
@@ -74,126 +51,44 @@
     return ownerColour(e.c_id);
   }
 
-  function draw() {
-    const t0 = performance.now();
-    const c = dyn._c;
-    if (!c) return;
-    const r = window.devicePixelRatio || 1;
-    const ctx = c.getContext("2d");
-    ctx.setTransform(r, 0, 0, r, 0, 0);
-    ctx.clearRect(0, 0, c.width, c.height);
-    const v = view();
-    const W = c.width / r, H = c.height / r;
-    // SD segments
-    if (document.getElementById("show-segments").checked) {
-      ctx.lineWidth = 3; ctx.globalAlpha = 0.35;
-      for (const [id, seg] of Object.entries(S.segments)) {
-        const d = S.drones.get(id);
-        ctx.strokeStyle = d && d.lost ? LOST : "#6b2fb3";
-        ctx.beginPath();
-        seg.p0.forEach((q, i) => { const s = toScreen(v, q[0], q[1]); i ? ctx.lineTo(s[0], s[1]) : ctx.moveTo(s[0], s[1]); });
-        ctx.stroke();
-      }
-      ctx.globalAlpha = 1;
-    }
-    // routes: one path per colour (a stroke per route would cost 6,000 strokes at 10k people)
-    const byCol = new Map();
-    const group = (col) => { let g = byCol.get(col); if (!g) { g = []; byCol.set(col, g); } return g; };
-    if (document.getElementById("show-routes").checked) {
-      for (const e of S.evacuees.values()) {
-        if (e.state === "ACTIVE" && e.rp0 && e.rp0.length >= 4) group(evColour(e)).push(e);
-      }
-      ctx.lineWidth = 1.2; ctx.globalAlpha = 0.55;
-      for (const [col, list] of byCol) {
-        ctx.strokeStyle = col;
-        ctx.beginPath();
-        for (const e of list) {
-          // screen-space decimation: a vertex within 2 px of the last one drawn adds nothing
-          const a = e.rp0;
-          let px = a[0] * v.k + v.ox, py = a[1] * v.k + v.oy;
-          ctx.moveTo(px, py);
-          const n = a.length;
-          for (let i = 2; i < n; i += 2) {
-            const x = a[i] * v.k + v.ox, y = a[i + 1] * v.k + v.oy;
-            if (i < n - 2 && Math.abs(x - px) + Math.abs(y - py) < 2) continue;
-            ctx.lineTo(x, y); px = x; py = y;
-          }
-        }
-        ctx.stroke();
-      }
-      ctx.globalAlpha = 1;
-      byCol.clear();
-    }
-    // evacuees: grouped by colour and drawn as small squares, one fill per colour
-    const rings = [], crosses = [], dots = [];
-    for (const e of S.evacuees.values()) {
-      const x = e.x0 * v.k + v.ox, y = e.y0 * v.k + v.oy;
-      if (x < -5 || y < -5 || x > W + 5 || y > H + 5) continue;
-      if (e.state === "NO_ROUTE") { crosses.push(x, y); continue; }
-      if (e.state === "PROCESSED") { rings.push(evColour(e), x, y); continue; }
-      group(evColour(e)).push(x, y);
-      if (e.state === "PENDING") dots.push(x, y);
-    }
-    for (const [col, xy] of byCol) {
-      ctx.fillStyle = col;
-      ctx.beginPath();
-      for (let i = 0; i < xy.length; i += 2) ctx.rect(xy[i] - 3, xy[i + 1] - 3, 6, 6);
-      ctx.fill();
-    }
-    ctx.fillStyle = "#fff";
-    for (let i = 0; i < dots.length; i += 2) ctx.fillRect(dots[i] - 1, dots[i + 1] - 1, 2, 2);
-    ctx.lineWidth = 1.5;
-    for (let i = 0; i < rings.length; i += 3) { ctx.strokeStyle = rings[i]; ctx.strokeRect(rings[i + 1] - 3, rings[i + 2] - 3, 6, 6); }
-    ctx.strokeStyle = "#000"; ctx.beginPath();
-    for (let i = 0; i < crosses.length; i += 2) {
-      const x = crosses[i], y = crosses[i + 1];
-      ctx.moveTo(x - 3, y - 3); ctx.lineTo(x + 3, y + 3); ctx.moveTo(x + 3, y - 3); ctx.lineTo(x - 3, y + 3);
-    }
-    ctx.stroke();
-    // CD hover points and drones
-    for (const d of S.drones.values()) {
-      if (d.role === "cd" && d.hover) {
-        const h = toScreen(v, d.h0[0], d.h0[1]);
-        ctx.strokeStyle = d.lost ? LOST : ownerColour(d.id); ctx.lineWidth = 1.5;
-        ctx.beginPath(); ctx.arc(h[0], h[1], 9, 0, 6.283); ctx.stroke();
-      }
-    }
-    ctx.font = "10px sans-serif";
-    for (const d of S.drones.values()) {
-      const s = toScreen(v, d.x0, d.y0);
-      d.sx = s[0]; d.sy = s[1];
-      ctx.save(); ctx.translate(s[0], s[1]);
-      const col = d.lost ? LOST : d.role === "cd" ? ownerColour(d.id) : "#5b1fa6";
-      ctx.fillStyle = col; ctx.strokeStyle = "#fff"; ctx.lineWidth = 1;
-      if (d.role === "cd") { ctx.fillRect(-5, -5, 10, 10); ctx.strokeRect(-5, -5, 10, 10); }
-      else {
-        ctx.rotate((d.heading_deg || 0) * Math.PI / 180);
-        ctx.beginPath(); ctx.moveTo(0, -7); ctx.lineTo(5, 5); ctx.lineTo(0, 2); ctx.lineTo(-5, 5); ctx.closePath();
-        ctx.fill(); ctx.stroke();
-      }
-      ctx.restore();
-      if (d.role === "cd" || d.lost) {
-        ctx.fillStyle = d.lost ? "#555" : "#111";
-        ctx.fillText(d.lost ? `${d.id} lost @${Math.round(d.lost_at_s)}s` : d.id, s[0] + 7, s[1] - 6);
-      }
-    }
-    S.drawMs.push(performance.now() - t0);
-    if (S.drawMs.length > 2000) S.drawMs.shift();
-  }
+  // the dynamic layers (render.js): drawn at animation frames, only what changed
+  const render = window.LiveRender(map, S, {
+    colour: evColour,
+    ownerColour,
+    showRoutes: () => document.getElementById("show-routes").checked,
+    showSegments: () => document.getElementById("show-segments").checked,
+    selectedOwner: () => S.routeOwner || null,
+  });
+  const inbox = []; // push messages received since the last frame, applied together
+  let painted = []; // messages drawn in the last frame: visible from the next one on
 
   function frame(ts) {
-    if (S.recording) S.frameTimes.push(ts);
-    if (dirty) { dirty = false; draw(); }
+    if (S.recording) {
+      S.frameTimes.push(ts);
+      const wall = performance.timeOrigin + ts;
+      for (const m of painted) {
+        if (m.sent_ms) S.latencyMs.push(wall - m.sent_ms);
+        S.pageMs.push(ts - m.recv);
+      }
+    }
+    painted = [];
+    if (inbox.length) {
+      const batch = inbox.splice(0, inbox.length);
+      for (const m of batch) applyDelta(m.msg);
+      painted = batch;
+    }
+    const ms = render.draw();
+    if (ms >= 0) { S.drawMs.push(ms); if (S.drawMs.length > 2000) S.drawMs.shift(); }
     requestAnimationFrame(frame);
   }
 
   // ---- state -------------------------------------------------------------------------------
   function setDrone(d) {
-    const old = S.drones.get(d.id);
     const q = p0(d.lat, d.lon);
     d.x0 = q[0]; d.y0 = q[1];
     if (d.hover) { d.h0 = p0(d.hover[0], d.hover[1]); }
     S.drones.set(d.id, d);
+    render.mark("drones");
   }
   function setEvacuee(e) {
     const old = S.evacuees.get(e.r_id);
@@ -201,10 +96,18 @@
     e.x0 = q[0]; e.y0 = q[1];
     if (e.route) {
       const a = new Float64Array(e.route.length * 2);
-      e.route.forEach((p, i) => { const z = p0(p[0], p[1]); a[2 * i] = z[0]; a[2 * i + 1] = z[1]; });
-      e.rp0 = a; e.nroute = e.route.length; delete e.route;
-    } else if (old) { e.rp0 = old.rp0; e.nroute = old.nroute; }
+      const b = [Infinity, Infinity, -Infinity, -Infinity];
+      e.route.forEach((p, i) => {
+        const z = p0(p[0], p[1]); a[2 * i] = z[0]; a[2 * i + 1] = z[1];
+        b[0] = Math.min(b[0], z[0]); b[1] = Math.min(b[1], z[1]); b[2] = Math.max(b[2], z[0]); b[3] = Math.max(b[3], z[1]);
+      });
+      e.rp0 = a; e.rbox = b; e.nroute = e.route.length; delete e.route;
+      render.mark("routes");
+    } else if (old) { e.rp0 = old.rp0; e.rbox = old.rbox; e.nroute = old.nroute; }
+    // a route appears, disappears or changes colour with the state and the owner
+    if (!old || old.state !== e.state || old.c_id !== e.c_id) render.mark("routes");
     S.evacuees.set(e.r_id, e);
+    render.mark("evacuees");
   }
   function setMeta(m) {
     if (!m) return;
@@ -346,6 +249,8 @@
     }
     if (!best) return;
     let text;
+    S.routeOwner = best.drone && best.drone.role === "cd" ? best.drone.id : null; // its routes only
+    render.mark("routes");
     if (best.drone) {
       const d = best.drone;
       text = `${d.id} (${d.role})${d.lost ? `  LOST at ${d.lost_at_s} s: ${d.lost_reason}` : ""}\n` +
@@ -361,9 +266,12 @@
     document.getElementById("detail").textContent = text;
     document.getElementById("detail-box").hidden = false;
   });
-  document.getElementById("detail-close").addEventListener("click", () => { document.getElementById("detail-box").hidden = true; });
+  document.getElementById("detail-close").addEventListener("click", () => {
+    document.getElementById("detail-box").hidden = true;
+    if (S.routeOwner) { S.routeOwner = null; render.mark("routes"); }
+  });
   for (const id of ["show-routes", "show-segments", "by-state"]) {
-    document.getElementById(id).addEventListener("change", () => { dirty = true; legend(); });
+    document.getElementById(id).addEventListener("change", () => { render.markAll(); legend(); });
   }
   function legend() {
     const byState = document.getElementById("by-state").checked;
@@ -371,7 +279,8 @@
     el.innerHTML = byState
       ? Object.entries(STATE_COLOURS).map(([k, c]) => `<span class="swatch" style="background:${c}"></span>${k}`).join("")
       : [...S.cdIndex.keys()].map((k) => `<span class="swatch" style="background:${ownerColour(k)}"></span>${k}`).join("") +
-        "<br>filled ACTIVE · white dot PENDING · hollow PROCESSED · × no route";
+        "<br>filled ACTIVE · white dot PENDING · hollow PROCESSED · × no route" +
+        "<br>■ on foot · ◆ by car · click a CD: its routes only";
   }
 
   // ---- panels -------------------------------------------------------------------------------------
@@ -385,6 +294,7 @@
       `<tr><td>drones</td><td>${nSd} SD · ${nCd} CD · ${p.drones_lost || 0} lost</td></tr>` +
       `<tr><td>evacuees</td><td>${c.total || 0}</td></tr>` +
       ["PENDING", "ACTIVE", "PROCESSED", "NO_ROUTE"].map((k) => `<tr><td><span class="swatch" style="background:${STATE_COLOURS[k]}"></span>${k}</td><td>${c[k] || 0}</td></tr>`).join("") +
+      `<tr><td>on foot · by car · unknown</td><td>${(p.modes || {}).foot || 0} · ${(p.modes || {}).car || 0} · ${(p.modes || {}).unknown || 0}</td></tr>` +
       `<tr><td>duplicates merged</td><td>${o.duplicates || 0}</td></tr>`;
     const tb = document.querySelector("#latency tbody");
     tb.innerHTML = Object.entries(p.latency_ms || {}).map(([k, s]) => `<tr><td>${k}</td><td>${s.p50}</td><td>${s.p99}</td><td>${s.n}</td></tr>`).join("");
@@ -417,6 +327,7 @@
       S.epoch = msg.epoch; S.evacuees.clear(); S.events = []; S.seq = 0;
       document.getElementById("events").innerHTML = "";
       for (const d of S.drones.values()) d.lost = false;
+      render.markAll();
     }
     for (const d of msg.drones || []) setDrone(d);
     for (const e of msg.evacuees || []) setEvacuee(e);
@@ -425,7 +336,6 @@
     S.rev = msg.rev; S.t_s = msg.t_s; S.clock = msg.clock || S.clock;
     if (msg.panels) S.panels = msg.panels;
     S.updates += 1;
-    dirty = true;
     renderPanels();
     const now = performance.now();
     if (msg.meta || ((msg.evacuees || []).length && now - lastZones > 1000)) { lastZones = now; renderZones(); legend(); }
@@ -434,9 +344,10 @@
     const es = new EventSource(`/api/stream?rev=${S.rev}&seq=${S.seq}&meta=${S.meta}&epoch=${S.epoch}`);
     es.onopen = () => { const c = document.getElementById("conn"); c.textContent = "live"; c.className = "ok"; };
     es.onmessage = (m) => {
+      const recv = performance.now();
       const msg = JSON.parse(m.data);
       if (msg.meta) S.meta = msg.rev;
-      applyDelta(msg);
+      inbox.push({ msg, recv, sent_ms: msg.t_wall_ms });
     };
     es.onerror = () => {
       const c = document.getElementById("conn"); c.textContent = "reconnecting"; c.className = "bad";
@@ -457,7 +368,7 @@
       }).addTo(map);
       const b = roads.bbox; bounds = L.latLngBounds([b[1], b[0]], [b[3], b[2]]);
     }
-    dyn.addTo(map);
+    render.layer.addTo(map);
     setMeta(Object.assign({ segments: cfg.segments }, st));
     for (const d of st.drones) setDrone(d);
     for (const e of st.evacuees) setEvacuee(e);
@@ -468,7 +379,7 @@
       bounds = pts.length ? L.latLngBounds(pts) : L.latLngBounds([[39.7, -121.7], [39.9, -121.5]]);
     }
     if (st.perimeter) bounds = L.geoJSON(st.perimeter).getBounds().pad(0.25);
-    map.fitBounds(bounds);
+    map.fitBounds(bounds, { maxZoom: 17 }); // one drone and no fire: a point, no zoom without a cap
     S.meta = st.rev; S.epoch = st.epoch;
     applyDelta({ epoch: st.epoch, rev: st.rev, t_s: st.t_s, clock: st.clock, panels: st.panels, events: st.events, drones: [], evacuees: [] });
     legend();
@@ -484,13 +395,20 @@
     counts() {
       let routes = 0;
       for (const e of S.evacuees.values()) if (e.nroute >= 2) routes += 1;
-      return { drones: S.drones.size, evacuees: S.evacuees.size, routes, lost: [...S.drones.values()].filter((d) => d.lost).length, rev: S.rev, updates: S.updates };
+      const modes = { foot: 0, car: 0, unknown: 0 };
+      for (const e of S.evacuees.values()) modes[e.mode === "foot" || e.mode === "car" ? e.mode : "unknown"] += 1;
+      return { drones: S.drones.size, evacuees: S.evacuees.size, routes, modes, lost: [...S.drones.values()].filter((d) => d.lost).length, rev: S.rev, updates: S.updates };
     },
+    evacueePixel(id) { const e = S.evacuees.get(id); return e ? render.canvasXY(e.x0, e.y0) : null; },
     droneScreen(id) { const d = S.drones.get(id); if (!d) return null; const s = toScreen(view(), d.x0, d.y0); return { x: s[0], y: s[1], lat: d.lat, lon: d.lon, t_s: d.t_s }; },
     closeZone(id) { return zoneAction(id, "close"); },
-    startRecording() { S.frameTimes = []; S.drawMs = []; S.recording = true; },
-    stopRecording() { S.recording = false; return { frames: S.frameTimes.slice(), draw_ms: S.drawMs.slice(), updates: S.updates }; },
-    redraw() { dirty = true; },
+    addZone(lat, lon, name) { return api("/api/safe_zones", { lat, lon, name: name || "", who: operator() }).then((r) => r.json()); },
+    startRecording() { S.frameTimes = []; S.drawMs = []; S.latencyMs = []; S.pageMs = []; S.recording = true; },
+    stopRecording() {
+      S.recording = false;
+      return { frames: S.frameTimes.slice(), draw_ms: S.drawMs.slice(), latency_ms: S.latencyMs.slice(), page_ms: S.pageMs.slice(), updates: S.updates, routes_drawn: S.routesDrawn };
+    },
+    redraw() { render.markAll(); },
   };
   start().catch((e) => { console.error("live map failed to start", e); });
 })();
