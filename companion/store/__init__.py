@@ -22,6 +22,9 @@ from companion.store.base import (
     StoreUnavailable,
     UnknownRequest,
 )
+from companion.store.iotdb import IoTDBRequestStore
+from companion.store.memory import MemoryRequestStore
+from companion.store.sqlite import SQLiteRequestStore
 
 __all__ = [
     "LatLon",
@@ -36,8 +39,18 @@ __all__ = [
 ]
 
 
+# An IoTDB call's socket timeout from open_store. A replicated write on a loaded 2-core host
+# took over 3 s (the client's default); the timed-out call was retried on a new session while
+# the first one still landed, and each retry added load: CDs buffered for minutes.
+IOTDB_CALL_TIMEOUT_S = 15.0
+
+
 def open_store(
-    spec: str, *, iotdb_retry_s: float = 20.0, iotdb_fence_max_age_s: float = 0.0
+    spec: str,
+    *,
+    iotdb_retry_s: float = 20.0,
+    iotdb_fence_max_age_s: float = 0.0,
+    iotdb_call_timeout_s: float = IOTDB_CALL_TIMEOUT_S,
 ) -> RequestStore:
     """Open a backend from a spec string.
 
@@ -49,6 +62,8 @@ def open_store(
     iotdb_retry_s : how long an IoTDB call retries transient failures before raising
         ``StoreUnavailable``; keep it short under a ``BufferedStore``.
     iotdb_fence_max_age_s : see ``IoTDBRequestStore(fence_max_age_s=)``.
+    iotdb_call_timeout_s : ``IoTDBRequestStore(connect_timeout_s=)``: how long one call may
+        take before it counts as a transport failure (and is retried).
 
     Raises
     ------
@@ -62,13 +77,11 @@ def open_store(
     if kind == "memory":
         if rest:
             raise StoreError(f"store spec {spec!r}: memory: takes no argument")
-        from companion.store.memory import MemoryRequestStore
 
         return MemoryRequestStore()
     if kind == "sqlite":
         if not rest:
             raise StoreError(f"store spec {spec!r}: sqlite: needs a path")
-        from companion.store.sqlite import SQLiteRequestStore
 
         return SQLiteRequestStore(rest)
     if kind == "iotdb":
@@ -76,12 +89,12 @@ def open_store(
         nodes = [u.strip() for u in urls.split(",") if u.strip()]
         if not nodes:
             raise StoreError(f"store spec {spec!r}: iotdb: needs HOST:PORT[,HOST:PORT...]")
-        from companion.store.iotdb import IoTDBRequestStore
 
         return IoTDBRequestStore(
             nodes,
             database=database or "aeroresq",
             retry_s=iotdb_retry_s,
             fence_max_age_s=iotdb_fence_max_age_s,
+            connect_timeout_s=iotdb_call_timeout_s,
         )
     raise StoreError(f"store spec {spec!r}: unknown backend {kind!r} (sqlite, iotdb, memory)")

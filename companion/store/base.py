@@ -49,6 +49,8 @@ class Request:
     epoch : ownership epoch; a reassignment bumps it, so a partitioned old owner's
         late writes can be fenced off.
     reroutes : how many times a moving fire forced a new route.
+    travel_mode : "foot" or "car" as the request was routed; None in rows stored before
+        the mode was recorded (the coordinator then draws it from the rID).
     stamps : stage -> monotonic seconds, for latency reports (not persisted by every backend).
     """
 
@@ -70,6 +72,7 @@ class Request:
     epoch: int = 0
     reroutes: int = 0
     stamps: dict[str, float] = field(default_factory=dict)
+    travel_mode: str | None = None
 
     @staticmethod
     def new_id(*, wall_s: float | None = None) -> str:

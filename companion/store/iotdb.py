@@ -10,6 +10,8 @@ from ``clock_skew_s`` behind the newest row seen, or a lookup from the rID's cre
 UUIDv7 carries it). A request's state reads only the devices of the CDs that held it, from the
 first time it was written. A partitioned old owner's late write never becomes the state: rows of
 an epoch written after the move out of it are skipped (docs/datastore.md has the race analysis).
+Reading the owner log into ownership is :mod:`companion.store.iotdb_owners`; the connection is
+:mod:`companion.store.iotdb_session`.
 """
 
 from __future__ import annotations
@@ -21,7 +23,7 @@ import re
 import threading
 import time
 import uuid
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, TypeVar
 
 from companion.store.base import (
@@ -38,10 +40,10 @@ from companion.store.codec import (
     check_put,
     check_status,
     flatten_moves,
-    id_wall_ms,
     reassign_action,
     validate,
 )
+from companion.store.iotdb_owners import FenceRefresher, OwnerLog, _check_ids, _in, _ms
 from companion.store.iotdb_rows import (
     BULK,
     CARRY,
@@ -53,7 +55,6 @@ from companion.store.iotdb_rows import (
     Owner,
     OwnerRow,
     doc_values,
-    expand_owner_row,
     history_rows,
     pick_doc,
     pick_progress,
@@ -64,7 +65,6 @@ from companion.store.iotdb_session import (
     IoTDBSessions,
     Row,
     insert,
-    query,
     time_ms,
 )
 from companion.store.memory import ProgressRow
@@ -76,30 +76,15 @@ __all__ = ["PROGRESS_FIELDS", "IoTDBRequestStore", "Owner", "OwnerRow", "reduce_
 log = logging.getLogger(__name__)
 T = TypeVar("T")
 
+# With the background fence a write reads its owners' devices inline only past this many
+# fence_max_age_s (the refresher fell behind).
+FENCE_HARD_FACTOR = 5.0
 # reassign_many reuses a read of the hinted device this recent instead of reading it again.
 _FENCE_REUSE_S = 0.25
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 
 
-def _quote(s: str) -> str:
-    return "'" + s.replace("'", "''") + "'"
-
-
-def _in(col: str, values: Iterable[str]) -> str:
-    return f"{col} IN ({', '.join(_quote(v) for v in sorted(set(values)))})"
-
-
-def _ms(t_s: float) -> int:
-    return round(t_s * 1000.0)
-
-
-def _check_ids(r_ids: Iterable[str]) -> None:
-    for r_id in r_ids:
-        if "'" in r_id:
-            raise StoreError(f"invalid rID {r_id!r}")
-
-
-class IoTDBRequestStore:
+class IoTDBRequestStore(OwnerLog):
     """``RequestStore`` on an IoTDB cluster; fails over between ``node_urls``.
 
     Parameters
@@ -125,6 +110,9 @@ class IoTDBRequestStore:
         is at most this old (monotonic s). 0 (the contract): every batch re-reads. A coordinator
         takes ~1 s: a move then raises ``StaleOwner`` up to that much later, and what the old
         owner writes meanwhile is a late write, invisible to every reader.
+    background_fence : with ``fence_max_age_s`` > 0, a thread re-reads the devices the writes
+        check every ``fence_max_age_s`` on its own session (``iotdb_owners.FenceRefresher``),
+        so a write reads inline only when that read is ``FENCE_HARD_FACTOR`` times older.
 
     Notes
     -----
@@ -150,6 +138,7 @@ class IoTDBRequestStore:
         clock_skew_s: float = 5.0,
         fresh_id_s: float = 1.0,
         fence_max_age_s: float = 0.0,
+        background_fence: bool = True,
     ) -> None:
         if not node_urls:
             raise StoreError("IoTDB store needs at least one node URL")
@@ -177,16 +166,26 @@ class IoTDBRequestStore:
         self._last_ms = 0
         self._batch_ms = 0
         self.writer = uuid.uuid4().hex[:12]
-        self._owners: dict[str, Owner] = {}
-        self.clock_skew_s = clock_skew_s
-        self._skew_ms = round(clock_skew_s * 1000)
-        self._fresh_ms = round(fresh_id_s * 1000)
-        self.fence_max_age_s = fence_max_age_s
-        # cd -> r_id -> {(writer, time_ms): row}, and each device's rows reduced.
-        self._dev_rows: dict[str, dict[str, dict[tuple[str, int], OwnerRow]]] = {}
-        self._dev_owners: dict[str, dict[str, Owner]] = {}
-        self._dev_seen_ms: dict[str, int] = {}  # the newest row time seen in each CD's devices
-        self._dev_read_s: dict[str, float] = {}  # monotonic time of the last read of each CD
+        self._init_owner_log(
+            clock_skew_s=clock_skew_s, fresh_id_s=fresh_id_s, fence_max_age_s=fence_max_age_s
+        )
+        if fence_max_age_s > 0 and background_fence:
+            side = IoTDBSessions(
+                self.node_urls,
+                user=user,
+                password=password,
+                database=database,
+                retry=self.retry,
+                clock=self.clock,
+                connect_timeout_ms=int(connect_timeout_s * 1000),
+            )
+            self._fence_db = side
+            self._refresher = FenceRefresher(
+                log=self,
+                run=side.run,
+                period_s=fence_max_age_s,
+                hard_age_s=FENCE_HARD_FACTOR * fence_max_age_s,
+            )
         self._closed = False
         if not lazy:
             self._run(lambda s: None)
@@ -198,10 +197,6 @@ class IoTDBRequestStore:
             if self._closed:
                 raise StoreError("IoTDB store is closed")
             return self._db.run(op)
-
-    @staticmethod
-    def _query(s: Any, sql: str) -> list[list[Any]]:
-        return query(s, sql)
 
     @staticmethod
     def _insert(s: Any, table: str, rows: list[Row]) -> None:
@@ -220,175 +215,6 @@ class IoTDBRequestStore:
         start = max(_ms(time.time()), self._batch_ms + 1)
         self._batch_ms = start + n - 1
         return list(range(start, start + n))
-
-    # -- the owner log ------------------------------------------------------------------------
-
-    _OWNER_COLS = "cd, r_id, epoch, c_id_p, kind, status, len_m, time, at_ms, writer, batch"
-
-    def _owner_rows(
-        self, s: Any, where: str, wanted: set[str] | None = None
-    ) -> list[tuple[str, OwnerRow]]:
-        """(writer, row) pairs; bulk rows come back expanded, one row per request."""
-        out: list[tuple[str, OwnerRow]] = []
-        for cd, r, e, c, k, st, ln, t, at, w, batch in self._query(
-            s, f"SELECT {self._OWNER_COLS} FROM owner_log {where}"
-        ):
-            rows = expand_owner_row(
-                str(cd),
-                str(r),
-                int(e),
-                str(c),
-                str(k),
-                None if st is None else str(st),
-                None if ln is None else float(ln),
-                time_ms(t),
-                None if at is None else int(at),
-                batch,
-                wanted,
-            )
-            out.extend((str(w), row) for row in rows)
-        return out
-
-    def _remember(self, owners: Mapping[str, Owner]) -> None:
-        """Merge read ownership into the cache (a newer epoch wins; a marker keeps what is known)."""
-        for r_id, o in owners.items():
-            old = self._owners.get(r_id)
-            if old is not None:
-                o.cds = o.cds | old.cds
-                if old.t0_ms is not None and (o.t0_ms is None or old.t0_ms < o.t0_ms):
-                    o.t0_ms = old.t0_ms
-            if (
-                old is None
-                or o.epoch > old.epoch
-                or (o.epoch == old.epoch and o.status is not None)
-            ):
-                if o.status is None and old is not None:
-                    o.status, o.len_m = old.status, old.len_m
-                self._owners[r_id] = o
-            else:
-                old.cds, old.t0_ms = o.cds, o.t0_ms
-
-    def _owners_of(self, s: Any, r_ids: Iterable[str] | None) -> dict[str, Owner]:
-        """Authoritative ownership of ``r_ids`` (None: every request); refreshes the cache.
-
-        The lookup reads the owner log from the oldest rID's creation time (less the skew);
-        only rIDs that carry no time (not UUIDv7) make it read the whole log.
-        """
-        if r_ids is None:
-            rows = self._owner_rows(s, "")
-        else:
-            wanted = set(r_ids)
-            if not wanted:
-                return {}
-            _check_ids(wanted)
-            born = [id_wall_ms(r) for r in wanted]
-            since = (
-                ""
-                if None in born
-                else f"time >= {min(b for b in born if b is not None) - self._skew_ms} AND "
-            )
-            where = f"WHERE {since}({_in('r_id', wanted)} OR r_id = '{BULK}')"
-            rows = self._owner_rows(s, where, wanted)
-        owners = reduce_owner_rows(row for _, row in rows)
-        self._remember(owners)
-        return owners
-
-    def _scan_devices(
-        self, s: Any, cds: Iterable[str], max_age_s: float = 0.0
-    ) -> dict[str, dict[str, Owner]]:
-        """The owner log of some CDs' devices, reduced per CD: what each owns or lost, and when.
-
-        Rows are cached per CD, so a device read before is re-read only from ``clock_skew_s``
-        behind its newest row (one query for all of ``cds``).
-        """
-        cds = sorted(set(cds))
-        if not cds:
-            return {}
-        _check_ids(cds)
-        now_s = time.monotonic()
-        stale = [cd for cd in cds if now_s - self._dev_read_s.get(cd, float("-inf")) > max_age_s]
-        known = [cd for cd in stale if cd in self._dev_rows]
-        fresh = [cd for cd in stale if cd not in self._dev_rows]
-        clauses = []
-        if fresh:
-            clauses.append(_in("cd", fresh))
-        if known:
-            since = min(self._dev_seen_ms[cd] for cd in known) - self._skew_ms
-            clauses.append(f"({_in('cd', known)} AND time >= {since})")
-        touched: dict[str, set[str]] = {}
-        for writer, row in self._owner_rows(s, "WHERE " + " OR ".join(clauses)) if clauses else []:
-            rows = self._dev_rows.setdefault(row.cd, {}).setdefault(row.r_id, {})
-            key = (writer, row.time_ms)
-            if rows.get(key) != row:
-                rows[key] = row
-                touched.setdefault(row.cd, set()).add(row.r_id)
-            # Rows written ahead of the clock (a move's) must not push the re-read window past
-            # rows still in flight: the window follows this client's clock too.
-            self._dev_seen_ms[row.cd] = max(
-                self._dev_seen_ms.get(row.cd, 0), min(row.time_ms, _ms(time.time()))
-            )
-        for cd in stale:
-            self._dev_read_s[cd] = now_s
-        out = {}
-        for cd in cds:
-            self._dev_rows.setdefault(cd, {})
-            self._dev_seen_ms.setdefault(cd, 0)
-            owners = self._dev_owners.setdefault(cd, {})
-            # Re-reduce only the requests with new rows: the rest of the device is unchanged.
-            ids = touched.get(cd, set())
-            changed = reduce_owner_rows(
-                r for r_id in ids for r in self._dev_rows[cd][r_id].values()
-            )
-            owners.update(changed)
-            self._remember(changed)
-            out[cd] = owners
-        return out
-
-    def _device_owners(self, s: Any, cd: str, max_age_s: float = 0.0) -> dict[str, Owner]:
-        return self._scan_devices(s, [cd], max_age_s)[cd]
-
-    def _fence(self, s: Any, r_ids: Sequence[str], *, first_put: bool = False) -> dict[str, Owner]:
-        """Current ownership of ``r_ids`` for a fenced write: the cache, checked for moves.
-
-        Only a put (``first_put``) may skip the lookup of a newborn rID: an update of one this
-        client never saw must read it, or it would miss another client's put and move.
-        """
-        cached = [r for r in r_ids if r in self._owners]
-        self._scan_devices(s, {self._owners[r].c_id_p for r in cached}, self.fence_max_age_s)
-        misses = [
-            r for r in r_ids if r not in self._owners and not (first_put and self._newborn(r))
-        ]
-        if misses:
-            self._owners_of(s, misses)
-        return {r: self._owners[r] for r in r_ids if r in self._owners}
-
-    def _newborn(self, r_id: str) -> bool:
-        """An rID created less than ``fresh_id_s`` ago that this client never saw.
-
-        Its first put needs no lookup: nobody can have moved it yet (a move follows a loss
-        verdict, seconds after the owner's first put). Were it moved all the same, the put's
-        rows would be of an older epoch written after the move: invisible, as any late write.
-        """
-        born = id_wall_ms(r_id)
-        return born is not None and 0 <= _ms(time.time()) - born < self._fresh_ms
-
-    def _check_born(self, reqs: Sequence[Request]) -> None:
-        """Refuse an rID whose creation time is ahead of this clock (minted on a fast clock).
-
-        Lookups read a request's rows from ``clock_skew_s`` before that time; rows stamped
-        earlier (now, on this clock) would never be found. Half the skew is allowed here, the
-        other half is left for the writers after this one.
-        """
-        now = _ms(time.time())
-        for r in reqs:
-            born = id_wall_ms(r.r_id)
-            if born is not None and born - now > self._skew_ms // 2:
-                raise StoreError(
-                    f"rID {r.r_id} carries a creation time {(born - now) / 1000:.1f} s ahead "
-                    f"of this store's clock (more than clock_skew_s/2 = {self.clock_skew_s / 2} "
-                    "s): a lookup bounded by it would miss the request's rows; mint rIDs with "
-                    "Request.new_id on the real clock"
-                )
 
     def _own_row(self, r_id: str, cd: str, epoch: int, status: RequestStatus, len_m: float) -> Row:
         return (
@@ -736,7 +562,13 @@ class IoTDBRequestStore:
         """Delete this store's database (tests use a fresh one each)."""
 
         def op(s: Any) -> None:
-            s.execute_non_query_statement(f"DROP DATABASE IF EXISTS {self.database}")
+            try:
+                s.execute_non_query_statement(f"DROP DATABASE IF EXISTS {self.database}")
+            except Exception as e:
+                # A retried drop whose first try went through (a DataNode died meanwhile):
+                # IoTDB answers 500 "Unknown database" even with IF EXISTS. It is gone.
+                if "Unknown database" not in str(e):
+                    raise
 
         self._run(op)
         self._db.schema_dropped()
@@ -749,6 +581,9 @@ class IoTDBRequestStore:
             self._db.drop()
 
     def close(self) -> None:
+        if self._refresher is not None:
+            self._refresher.stop()
+            self._fence_db.drop()
         with self._lock:
             self._closed = True
             self._db.drop()

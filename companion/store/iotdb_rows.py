@@ -55,7 +55,10 @@ DOC_FIELDS: list[tuple[str, int]] = [
     ("t_f_s", DOUBLE),
     ("lambda_f_lat", DOUBLE),
     ("lambda_f_lon", DOUBLE),
+    ("travel_mode", STRING),  # added later: null in older rows (and ALTERed into older tables)
 ]
+# Fields added to a table after its first schema: a session adds them to a table that lacks them.
+ADDED_FIELDS: dict[str, list[tuple[str, int]]] = {"doc_log": [("travel_mode", STRING)]}
 PROGRESS_FIELDS: list[tuple[str, int]] = [
     *KEY_FIELDS,
     ("lambda_f_lat", DOUBLE),
@@ -90,6 +93,10 @@ def create_table_sql(name: str, fields: Sequence[tuple[str, int]]) -> str:
         [*(f"{t} STRING TAG" for t in TAGS), *(f"{n} {SQL_TYPE[t]} FIELD" for n, t in fields)]
     )
     return f"CREATE TABLE IF NOT EXISTS {name} ({cols})"
+
+
+def add_column_sql(table: str, name: str, type_code: int) -> str:
+    return f"ALTER TABLE {table} ADD COLUMN IF NOT EXISTS {name} {SQL_TYPE[type_code]} FIELD"
 
 
 @dataclass
@@ -299,6 +306,7 @@ def request_from_doc(r_id: str, epoch: int, c_id_p: str, d: dict[str, Any]) -> R
         epoch=epoch,
         reroutes=int(d["reroutes"]),
         stamps=stamps_from_json(d["stamps"]),
+        travel_mode=d.get("travel_mode") or None,
     )
 
 
@@ -326,4 +334,5 @@ def doc_values(r: Request) -> list[Any]:
         r.t_f_s,
         None if f is None else float(f[0]),
         None if f is None else float(f[1]),
+        r.travel_mode,
     ]

@@ -15,7 +15,14 @@ from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 from companion.store.base import StoreError, StoreUnavailable
-from companion.store.iotdb_rows import STRING, TABLES, TAGS, create_table_sql
+from companion.store.iotdb_rows import (
+    ADDED_FIELDS,
+    STRING,
+    TABLES,
+    TAGS,
+    add_column_sql,
+    create_table_sql,
+)
 from companion.store.retry import RetryPolicy, retrying
 from missions.clock import Clock
 
@@ -27,6 +34,7 @@ _FATAL_CODE = re.compile(r"^(7\d\d|8\d\d):")
 
 def transport_error(exc: BaseException) -> bool:
     """A failure a retry on another connection may heal: the network, a node, a leader change."""
+    # deferred: loads iotdb (the IoTDB client and its thrift transport) only when needed
     from iotdb.utils.exception import IoTDBConnectionException, StatementExecutionException
     from thrift.Thrift import TException
 
@@ -90,6 +98,7 @@ class IoTDBSessions:
         self._schema_ready = False
 
     def open(self) -> Any:
+        # deferred: loads iotdb, pandas only when needed
         from iotdb.Session import Session
 
         # Redirection off: the client would otherwise pin devices to one DataNode's connection,
@@ -113,6 +122,11 @@ class IoTDBSessions:
                 for name, fields in TABLES.items():
                     if name not in have:
                         s.execute_non_query_statement(create_table_sql(name, fields))
+                    elif name in ADDED_FIELDS:  # a table from before those fields: add them
+                        cols = {str(r[0]) for r in query(s, f"DESC {name}")}
+                        for col, type_code in ADDED_FIELDS[name]:
+                            if col not in cols:
+                                s.execute_non_query_statement(add_column_sql(name, col, type_code))
                 self._schema_ready = True
         except BaseException:
             s.close()
@@ -163,6 +177,7 @@ class IoTDBSessions:
 
     def run(self, op: Callable[[Any], T]) -> T:
         """``op(session)`` under the retry policy: transport errors reconnect and retry."""
+        # deferred: loads iotdb only when needed
         from iotdb.utils.exception import StatementExecutionException
 
         def attempt() -> T:
@@ -205,6 +220,7 @@ def query(s: Any, sql: str) -> list[list[Any]]:
 
 def insert(s: Any, table: str, rows: list[Row]) -> None:
     """One tablet of ``rows`` into ``table`` (its devices exist after their first row)."""
+    # deferred: loads iotdb only when needed
     from iotdb.utils.IoTDBConstants import TSDataType
     from iotdb.utils.Tablet import ColumnType, Tablet
 

@@ -61,6 +61,7 @@ CREATE TABLE IF NOT EXISTS requests (
     epoch INTEGER NOT NULL,
     reroutes INTEGER NOT NULL,
     stamps TEXT NOT NULL,
+    travel_mode TEXT,
     updated_wall_s REAL NOT NULL DEFAULT ((julianday('now') - 2440587.5) * 86400.0)
 );
 CREATE INDEX IF NOT EXISTS requests_owner ON requests (c_id_p, status);
@@ -97,6 +98,7 @@ COLUMNS = (
     "epoch",
     "reroutes",
     "stamps",
+    "travel_mode",
 )
 
 
@@ -123,6 +125,7 @@ def _row(r: Request) -> tuple[object, ...]:
         int(r.epoch),
         int(r.reroutes),
         stamps_to_json(r.stamps),
+        r.travel_mode,
     )
 
 
@@ -147,7 +150,20 @@ def _request(row: sqlite3.Row) -> Request:
         epoch=row["epoch"],
         reroutes=row["reroutes"],
         stamps=stamps_from_json(row["stamps"]),
+        travel_mode=row["travel_mode"],
     )
+
+
+# Columns added after the first schema: a file written before them gets them on open (NULL in
+# its old rows, which read back as "not recorded").
+_ADDED_COLUMNS = (("travel_mode", "TEXT"),)
+
+
+def _add_missing_columns(db: sqlite3.Connection) -> None:
+    have = {str(r[1]) for r in db.execute("PRAGMA table_info(requests)")}
+    for name, sql_type in _ADDED_COLUMNS:
+        if name not in have:
+            db.execute(f"ALTER TABLE requests ADD COLUMN {name} {sql_type}")
 
 
 class SQLiteRequestStore:
@@ -172,6 +188,7 @@ class SQLiteRequestStore:
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA synchronous=NORMAL")
             self._db.executescript(SCHEMA)
+            _add_missing_columns(self._db)
         except sqlite3.Error as e:
             raise StoreUnavailable(f"cannot open SQLite store {self.path}: {e}") from e
         self._closed = False

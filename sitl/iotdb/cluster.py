@@ -98,6 +98,7 @@ class IoTDBCluster:
 
     def show_cluster(self, *, timeout_s: float = 5.0) -> list[ClusterNodeStatus]:
         """``show cluster`` through any live DataNode."""
+        # deferred: loads iotdb, pandas only when needed
         from iotdb.Session import Session
 
         urls = self.live_node_urls()

@@ -11,10 +11,11 @@ CD's requests onto the survivors (``recover_lost_cd``). Measured per size:
 * **CPU per drone**: the process CPU time of the whole run (membership, packing, store
   client, request making) per drone per fleet minute;
 * **store path** p50/p99 (wall ms per request, the part of end-to-end latency that grows);
-* **heartbeat traffic**: bytes per interval of the CD beats and replies as encoded on the
-  wire (``HeartbeatRequest`` / ``HeartbeatReply`` protobufs), with the thinned load list
-  (``companion.fleet.loadlist``) and with the whole list on every beat, and of the CD → SD
-  beats;
+* **heartbeat traffic**: messages and bytes per fleet second of the CD beats and replies as
+  encoded on the wire (``HeartbeatRequest`` / ``HeartbeatReply`` protobufs), in all and
+  through the busiest CD (the client), flat (the client beats every CD, with the thinned load
+  list of ``companion.fleet.loadlist``; also priced with the whole list on every beat) or
+  hierarchical (``group_size``: :mod:`companion.fleet.hierarchy`), and of the CD → SD beats;
 * **failover**: detection after the kill (fleet s), and rebalance work (query + pack + write
   ms) with the packing alone.
 
@@ -25,15 +26,21 @@ from __future__ import annotations
 
 import random
 import time
-from collections.abc import Callable
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
 from companion.fleet.bench import synthetic_request
 from companion.fleet.grpc_adapter import beat_to_pb, reply_to_pb
-from companion.fleet.heartbeat import Beat, BeatReply, HeartbeatConfig
+from companion.fleet.heartbeat import (
+    Beat,
+    BeatReply,
+    HeartbeatConfig,
+    HeartbeatTransport,
+    PeerUnreachable,
+)
+from companion.fleet.hierarchy import auto_group_size
 from companion.fleet.loadlist import LoadListThinner
 from companion.fleet.local import LocalFleet
 from companion.fleet.membership import CdLoss
@@ -68,44 +75,91 @@ class ScaleRow:
     wall_s: float
     query_ms: float | None = None
     write_ms: float | None = None
+    group_size: int = 0  # 0: flat heartbeats
+    cd_beat_msgs_per_s: float = 0.0
+    cd_beat_bytes_per_s: float = 0.0
+    busiest_cd_bytes_per_s: float = 0.0
+    busiest_cd_msgs_per_s: float = 0.0
+
+    @property
+    def mode(self) -> str:
+        return "hierarchical" if self.group_size else "flat"
+
+    @property
+    def failover_s(self) -> float | None:
+        """Detection after the kill plus the rebalance (fleet s + wall s)."""
+        if self.detected_after_s is None:
+            return None
+        return self.detected_after_s + (self.rebalance_ms or 0.0) / 1e3
 
     @property
     def drones(self) -> int:
         return self.n_cd + self.n_sd
 
     def as_dict(self) -> dict[str, Any]:
-        return {**asdict(self), "drones": self.drones}
+        return {**asdict(self), "drones": self.drones, "mode": self.mode}
 
 
 def _person_probability(t_s: float, duration_s: float) -> float:
     return 0.8 - 0.6 * min(1.0, max(0.0, t_s / duration_s))
 
 
-def _counting(
-    cd: str,
-    handler: Callable[[Beat], BeatReply],
-    tally: list[int],
-    thinners: dict[str, LoadListThinner] | None,
-) -> Callable[[Beat], BeatReply]:
-    """Wrap CD ``cd``'s beat handler: thin the load list as the sender's transport does
-    (``thinners``, per sender; None sends the whole list) and add the wire sizes to ``tally``."""
+@dataclass
+class BeatTally:
+    """CD beats and replies as encoded, in all and per CD (sent or received)."""
 
-    def handle(beat: Beat) -> BeatReply:
-        tally[1] += beat_to_pb(beat, seq=1).ByteSize()  # the whole list, as the paper's beat
-        if thinners is not None:
-            t = thinners.setdefault(beat.sender_id, LoadListThinner())
-            beat = replace(beat, loads_m=t.outgoing(cd, beat.loads_m))
-        reply = handler(beat)
-        if thinners is not None:
-            thinners[beat.sender_id].acked(cd)
+    messages: int = 0
+    bytes: int = 0
+    whole_list_bytes: int = 0  # the same beats with the whole load list (the paper's beat)
+    per_cd_bytes: dict[str, int] = field(default_factory=dict)
+    per_cd_msgs: dict[str, int] = field(default_factory=dict)
+
+    def add(self, a: str, b: str, *, n: int, nbytes: int) -> None:
+        self.messages += n
+        self.bytes += nbytes
+        for cd in (a, b):
+            self.per_cd_bytes[cd] = self.per_cd_bytes.get(cd, 0) + nbytes
+            self.per_cd_msgs[cd] = self.per_cd_msgs.get(cd, 0) + n
+
+
+class CountingEndpoint:
+    """A node's transport that thins the load list as the gRPC transport does (``thinner``;
+    None sends the whole list) and tallies the wire size of every beat and reply."""
+
+    def __init__(
+        self,
+        *,
+        node_id: str,
+        inner: HeartbeatTransport,
+        tally: BeatTally,
+        thinner: LoadListThinner | None,
+    ) -> None:
+        self.node_id = node_id
+        self.inner = inner
+        self.tally = tally
+        self.thinner = thinner
+
+    def send_beat(self, peer_id: str, beat: Beat, *, timeout_s: float) -> BeatReply:
+        whole = beat_to_pb(beat, seq=1).ByteSize()
+        if self.thinner is not None and beat.loads_m:
+            beat = replace(beat, loads_m=self.thinner.outgoing(peer_id, beat.loads_m))
+        size = beat_to_pb(beat, seq=1).ByteSize()
+        try:
+            reply = self.inner.send_beat(peer_id, beat, timeout_s=timeout_s)
+        except PeerUnreachable:
+            if self.thinner is not None:
+                self.thinner.forget(peer_id)
+            self.tally.add(self.node_id, peer_id, n=1, nbytes=size)
+            self.tally.whole_list_bytes += whole
+            raise
+        if self.thinner is not None:
+            self.thinner.acked(peer_id)
         reply_b = reply_to_pb(
             reply, seq=1, t_wall_s=beat.t_wall_s, client_id=beat.sender_id
         ).ByteSize()
-        tally[0] += beat_to_pb(beat, seq=1).ByteSize() + reply_b
-        tally[1] += reply_b
+        self.tally.add(self.node_id, peer_id, n=2, nbytes=size + reply_b)
+        self.tally.whole_list_bytes += whole + reply_b
         return reply
-
-    return handle
 
 
 def _sd_beat_bytes(cd_id: str, sd_id: str) -> int:
@@ -126,12 +180,15 @@ def run_size(
     config: HeartbeatConfig = PAPER_CONFIG,
     seed: int = 0,
     thin_loads: bool = True,
+    hierarchical: bool = False,
 ) -> ScaleRow:
     """One fleet size on ``store`` (empty); the client is killed at ``kill_at_s`` (fleet s).
 
     ``thin_loads``: beats carry the thinned load list (``companion.fleet.loadlist``, as the
     gRPC transport sends it); False: the whole list on every beat (the paper's beat).
+    ``hierarchical``: groups of :func:`~companion.fleet.hierarchy.auto_group_size` CDs.
     """
+    group_size = auto_group_size(n_cd) if hierarchical else 0
     cds = [f"cd{i}" for i in range(n_cd)]
     clock = VirtualClock()
     rng = random.Random(seed)
@@ -143,11 +200,16 @@ def run_size(
         config=config,
         load_fns={cd: (lambda cd=cd: loads.get(cd, 0.0)) for cd in cds},
         on_lost=losses.append,
+        group_size=group_size or None,
     )
-    tally = [0, 0]  # bytes as sent, bytes with the whole load list on every beat
-    thinners: dict[str, LoadListThinner] | None = {} if thin_loads else None
+    tally = BeatTally()
     for cd, node in fleet.nodes.items():
-        fleet.network.register_cd(cd, _counting(cd, node.handle_beat, tally, thinners))
+        node.transport = CountingEndpoint(
+            node_id=cd,
+            inner=node.transport,
+            tally=tally,
+            thinner=LoadListThinner() if thin_loads else None,
+        )
     recovery = {
         cd: RecoveryService(node=n, store=store, clock=clock) for cd, n in fleet.nodes.items()
     }
@@ -230,8 +292,8 @@ def run_size(
         cpu_ms_per_drone_min=cpu_s * 1e3 / (n_cd + n_sd) / (duration_s / 60.0),
         store_p50_ms=float(np.percentile(a, 50)),
         store_p99_ms=float(np.percentile(a, 99)),
-        cd_beat_bytes_per_interval=tally[0] / intervals,
-        cd_beat_full_bytes_per_interval=tally[1] / intervals,
+        cd_beat_bytes_per_interval=tally.bytes / intervals,
+        cd_beat_full_bytes_per_interval=tally.whole_list_bytes / intervals,
         sd_beat_bytes_per_interval=float(
             sum(_sd_beat_bytes("cd00", f"sd{i}") for i in range(n_sd))
         ),
@@ -242,12 +304,17 @@ def run_size(
         wall_s=wall_s,
         query_ms=None if rec is None else rec.query_ms,
         write_ms=None if rec is None else rec.write_ms,
+        group_size=group_size,
+        cd_beat_msgs_per_s=tally.messages / duration_s,
+        cd_beat_bytes_per_s=tally.bytes / duration_s,
+        busiest_cd_bytes_per_s=max(tally.per_cd_bytes.values(), default=0) / duration_s,
+        busiest_cd_msgs_per_s=max(tally.per_cd_msgs.values(), default=0) / duration_s,
     )
 
 
 def growth(rows: list[ScaleRow], attr: str) -> float | None:
     """The exponent k of ``attr ~ drones^k`` fitted over the sizes (1: linear; 2: quadratic)."""
-    pts = [(r.drones, getattr(r, attr)) for r in rows if getattr(r, attr) not in (None, 0)]
+    pts = [(r.drones, getattr(r, attr)) for r in rows if getattr(r, attr) not in (None, 0, 0.0)]
     if len(pts) < 2:
         return None
     x = np.log([p[0] for p in pts])

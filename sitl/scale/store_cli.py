@@ -17,12 +17,11 @@ from typing import Any
 from companion.store import bench
 from missions.cliutil import positive_int
 from missions.errors import InputError
+from sitl.iotdb.state import load_state, state_path
 
 
 def iotdb_cluster_urls() -> list[str]:
     """Node URLs of the ci-start 3+3 cluster, or a typed error saying how to start it."""
-    from sitl.iotdb.state import load_state, state_path
-
     st = load_state()
     if not st or "cluster" not in st:
         raise InputError(
