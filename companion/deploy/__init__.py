@@ -5,7 +5,8 @@ Public API
 config.load_config(path) -> DroneConfig     parse and validate one drone file (ConfigError lists every bad field)
 DroneConfig.to_cd_config() / hosting.hosted_together([...])   the runtimes' own configs (CdConfig / SdConfig)
 links.ReconnectingTransport, links.open_flight   the MAVLink link a drone file describes (a UART that comes back)
-doctor.run_checks(cfg), health.LiveHealth     pre-flight checks; the running drone's heartbeat health
+doctor.run_checks(cfg), health.LiveHealth / CdLiveHealth   pre-flight checks; a running SD's / CD's heartbeat health
+registration.Registration, joining.cd_registration / sd_registrations   the base station's registry: renewals with health, peers
 service.render_unit / install_unit, sdnotify.Watchdog   the systemd unit and its watchdog
 ``aeroresq companion run --config drone.toml [--config ...]``   start the drone(s)
 ``aeroresq companion doctor --config drone.toml``               pre-flight health checks

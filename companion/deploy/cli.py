@@ -8,6 +8,10 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from companion.deploy.config import load_config
+from companion.deploy.doctor import print_report, run_checks
+from companion.deploy.hosting import hosted_together
+from companion.deploy.sdnotify import Watchdog
 from missions.cliutil import positive_float
 from missions.errors import AeroResQError
 
@@ -26,9 +30,8 @@ def _setup_logging(log_dir: str | None, name: str) -> None:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from companion.deploy.config import load_config
-    from companion.deploy.hosting import hosted_together
-    from companion.deploy.sdnotify import Watchdog
+    # deferred: loads cryptography, grpc only when needed
+    from companion.deploy.joining import cd_registration, sd_registrations
 
     try:
         configs = [load_config(p) for p in args.config]
@@ -40,17 +43,26 @@ def cmd_run(args: argparse.Namespace) -> int:
         watchdog = Watchdog()
         proc: Any
         if roles == {"cd"}:
+            # deferred: loads cryptography, grpc, scipy, ... only when needed
             from companion.cd.runtime import CoordinatorProcess
 
             proc = CoordinatorProcess(configs[0].to_cd_config())
+            reg = cd_registration(configs[0], proc)
+            registrations = [] if reg is None else [reg]
         else:
+            # deferred: loads PIL, cryptography, grpc, ... only when needed
             from companion.sd.runtime import ServiceDroneProcess
 
             proc = ServiceDroneProcess(hosted_together(configs))
+            registrations = sd_registrations(configs, proc)
         proc.on_tick = watchdog.tick
+        for r in registrations:  # the base station's registry: address, health, peers
+            r.start()
         try:
             return int(proc.run())
         finally:
+            for r in registrations:
+                r.stop()
             watchdog.stopping()
     except AeroResQError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -59,8 +71,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 def cmd_check(args: argparse.Namespace) -> int:
     """Validate only: print the drone each file describes, or every bad field."""
-    from companion.deploy.config import load_config
-
     rc = 0
     for p in args.config:
         try:
@@ -73,9 +83,6 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_doctor(args: argparse.Namespace) -> int:
-    from companion.deploy.config import load_config
-    from companion.deploy.doctor import print_report, run_checks
-
     try:
         cfg = load_config(args.config)
     except AeroResQError as exc:
@@ -87,7 +94,7 @@ def cmd_doctor(args: argparse.Namespace) -> int:
 
 
 def cmd_install_service(args: argparse.Namespace) -> int:
-    from companion.deploy.config import load_config
+    # deferred: loads pymavlink, shapely only when needed
     from companion.deploy.service import install_unit
 
     try:

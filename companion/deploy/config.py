@@ -24,6 +24,7 @@ CAMERA_SOURCES = ("v4l2", "gstreamer", "rtsp", "file", "labelled")
 SPECTRA = ("rgb", "thermal")
 BACKENDS = ("replay", "onnx", "torch", "tensorrt")
 PLANNERS = ("fast", "paper")
+PEER_MODES = ("static", "registry")
 _ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,62}$")
 SECTIONS = (
     "drone",
@@ -91,7 +92,9 @@ class DroneConfig:
     groundmap: str | None = None
     safe_zones: str | None = None
     planner: str = "fast"
-    car_share: float = 0.0  # requests travelling by car (drawn from each rID), the rest on foot
+    # requests travelling by car (drawn from each rID), the rest on foot; an SD sends the mode
+    # with each request only where its file names a share (None)
+    car_share: float | None = None
     hover: tuple[float, float] | None = None
     duration_s: float = 3600.0
     # How long an SD waits for its mission after boot: a drone is powered on long before it.
@@ -101,6 +104,10 @@ class DroneConfig:
     coordinators: tuple[Coordinator, ...] = ()
     coordinators_file: str | None = None
     peers_file: str | None = None
+    # "registry": the peer list comes from the base station's registry, not from the file.
+    peers_mode: str = "static"
+    register: bool = True  # register with the base station (and renew with health)
+    advertise: str | None = None  # the host peers reach this drone at (default: listen's)
     heartbeat_interval_s: float = 30.0
     certs_dir: str | None = None
     log_dir: str | None = None
@@ -117,6 +124,18 @@ class DroneConfig:
     walk_interval_s: float = 10.0
 
     # ------------------------------------------------------------------ runtimes
+    @property
+    def registry_fleet_file(self) -> str:
+        """Where a CD with ``peers = "registry"`` keeps the registry's fleet (its peers file)."""
+        folder = self.state_dir or self.log_dir
+        assert folder, "validated: a registry CD has a state or log folder"
+        return str(Path(folder) / f"{self.id}.registry-fleet.json")
+
+    @property
+    def register_interval_wall_s(self) -> float:
+        """Seconds of wall time between registry renewals (one heartbeat interval)."""
+        return self.heartbeat_interval_s / self.speedup
+
     def make_dirs(self) -> None:
         """Create the folders the log, status, port and stats files go into."""
         for f in (self.status_file, self.port_file, self.stats_file, self.events):
@@ -127,6 +146,7 @@ class DroneConfig:
                 Path(d).mkdir(parents=True, exist_ok=True)
 
     def _perimeter(self) -> Any:
+        # deferred: loads shapely only when needed
         from missions.fires import resolve_perimeter
 
         if not (self.fire or self.perimeter):
@@ -135,6 +155,7 @@ class DroneConfig:
 
     def to_cd_config(self) -> Any:
         """The :class:`companion.cd.runtime.CdConfig` this file describes (``companion cd``'s flags)."""
+        # deferred: loads cryptography, grpc, pymavlink, ... only when needed
         from companion.cd.runtime import CdConfig
         from companion.deploy.links import link_options
         from missions.fires import safe_zones_path
@@ -150,7 +171,7 @@ class DroneConfig:
             perimeter=self._perimeter(),
             listen=self.listen,
             planner=self.planner,
-            car_share=self.car_share,
+            car_share=self.car_share or 0.0,
             base_station=self.base_station,
             certs_dir=self.certs_dir,
             speedup=self.speedup,
@@ -161,7 +182,9 @@ class DroneConfig:
             status_file=self.status_file,
             mavlink_url=self.mavlink.url if self.mavlink else None,
             hover_latlon=self.hover,
-            fleet_file=self.peers_file,
+            fleet_file=(
+                self.registry_fleet_file if self.peers_mode == "registry" else self.peers_file
+            ),
             heartbeat_interval_s=self.heartbeat_interval_s,
             extra={"link_options": link_options(self.mavlink)} if self.mavlink else {},
         )
@@ -174,6 +197,7 @@ def _mavlink(r: Reader) -> MavlinkSettings | None:
     exp = "serial:/dev/ttyTHS1:921600, udpin:HOST:PORT, udpout:HOST:PORT or tcp:HOST:PORT"
     url = r.get("mavlink", "url", str, exp, required=True)
     if url is not None:
+        # deferred: loads pymavlink, shapely only when needed
         from missions.mavlink.errors import LinkUrlError
         from missions.mavlink.transport import parse_url
 
@@ -191,6 +215,7 @@ def _mavlink(r: Reader) -> MavlinkSettings | None:
     rate = r.number("mavlink", "stream_rate_hz", lo=0.1, hi=50.0, default=1.0)
     reconnect = r.get("mavlink", "reconnect", bool, "true or false", default=True)
     if key is not None and Path(key).is_file():
+        # deferred: loads pymavlink, shapely only when needed
         from missions.mavlink.errors import SigningKeyError
         from missions.mavlink.signing import load_fleet_key
 
@@ -368,7 +393,7 @@ def parse_config(
     groundmap = r.path("mission", "groundmap", must_exist="any", required=role == "cd")
     zones = r.path("mission", "safe_zones", must_exist="file")
     planner = r.choice("mission", "planner", PLANNERS, default="fast")
-    car_share = r.number("mission", "car_share", lo=0.0, hi=1.0, default=0.0)
+    car_share = r.number("mission", "car_share", lo=0.0, hi=1.0, default=None)
     duration = r.number("mission", "duration_s", lo=1.0, hi=7 * 86400.0, default=3600.0)
     mission_wait = r.number("mission", "wait_s", lo=1.0, hi=30 * 86400.0, default=86400.0)
     if role == "cd" and not (fire or perimeter):
@@ -401,13 +426,44 @@ def parse_config(
     coords = _coordinators(r)
     coords_file = r.path("fleet", "coordinators_file")
     peers = r.path("fleet", "peers_file")
+    peers_mode = r.choice("fleet", "peers", PEER_MODES, default="static") or "static"
+    register = r.get("fleet", "register", bool, "true or false", default=True)
+    advertise = r.get(
+        "fleet", "advertise", str, "the host or IP peers reach this drone at", default=None
+    )
+    if advertise is not None and (not advertise.strip() or any(c.isspace() for c in advertise)):
+        r.bad("fleet.advertise", advertise, "a host name or IP address, e.g. 10.42.0.10")
     hb = r.number("fleet", "heartbeat_interval_s", lo=0.1, hi=600.0, default=30.0)
-    if role == "sd" and not coords and not coords_file:
+    if role == "sd" and not coords and not coords_file and peers_mode != "registry":
         r.bad(
             "fleet.coordinators",
             MISSING,
-            "a static list of coordinators, or fleet.coordinators_file",
+            "a static list of coordinators, fleet.coordinators_file, or peers = 'registry'",
         )
+    if peers_mode == "registry":
+        if not bs:
+            r.bad(
+                "fleet.base_station",
+                MISSING,
+                "the base station's HOST:PORT (peers = 'registry' takes the peers from it)",
+            )
+        if register is False:
+            r.bad("fleet.register", False, "true with peers = 'registry' (a drone must be listed)")
+        static = [
+            k for k in ("coordinators", "coordinators_file", "peers_file") if k in r.table("fleet")
+        ]
+        if static:
+            r.bad(
+                f"fleet.{static[0]}",
+                "(set)",
+                "left out with peers = 'registry' (the registry gives the peers)",
+            )
+        if role == "cd" and not ("state_dir" in r.table("logging") or "dir" in r.table("logging")):
+            r.bad(
+                "logging.state_dir",
+                MISSING,
+                "a folder for the registry's fleet file (logging.state_dir or logging.dir)",
+            )
     certs = r.path("tls", "certs_dir", must_exist="dir")
     if certs and did and Path(certs).is_dir():
         for name in ("ca.pem", f"{did}.pem", f"{did}.key"):
@@ -457,6 +513,9 @@ def parse_config(
         coordinators=coords,
         coordinators_file=coords_file,
         peers_file=peers,
+        peers_mode=peers_mode,
+        register=bool(register),
+        advertise=advertise,
         heartbeat_interval_s=hb,
         certs_dir=certs,
         log_dir=log_dir,

@@ -16,13 +16,16 @@ import json
 import shutil
 import time
 from collections.abc import Callable
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from companion.deploy.config import DroneConfig
+from companion.perception.base import Frame
+from companion.perception.camera import LatestFrameCamera
+from companion.store import open_store
 from missions.errors import AeroResQError
 
 OK, WARN, FAIL = "ok", "warn", "fail"
@@ -46,8 +49,7 @@ class Check:
 # ---------------------------------------------------------------------- autopilot
 async def _probe_autopilot(cfg: DroneConfig, timeout_s: float) -> tuple[Any, float | None]:
     """Connect as the companion; returns (VehicleState, SYSTEM_TIME offset in s or None)."""
-    from dataclasses import replace
-
+    # deferred: loads pymavlink, shapely only when needed
     from companion.deploy.links import link_config, link_options, signing_policy
     from missions.mavlink.link import COMPANION_CONFIG, connect
 
@@ -135,6 +137,7 @@ def _camera_frame(cfg: DroneConfig, timeout_s: float) -> tuple[Check, Any]:
     if cam is None:
         return Check("camera", OK, "no camera on a coordinator"), None
     if cam.source == "labelled":
+        # deferred: loads PIL only when needed
         from companion.sd.labelled import load_labelled_folder
 
         try:
@@ -144,7 +147,6 @@ def _camera_frame(cfg: DroneConfig, timeout_s: float) -> tuple[Check, Any]:
         return Check(
             "camera", OK, f"labelled frame folder {cam.target}: {len(images)} images (emulation)"
         ), images[0].image
-    from companion.perception.camera import LatestFrameCamera
 
     c = LatestFrameCamera(
         source=cam.source, target=cam.target, fps=cam.fps, spectrum=cam.spectrum, name=cfg.id
@@ -172,7 +174,7 @@ def _camera_frame(cfg: DroneConfig, timeout_s: float) -> tuple[Check, Any]:
 def _model_check(cfg: DroneConfig, image: Any) -> Check:
     if cfg.role != "sd":
         return Check("model", OK, "no detector on a coordinator")
-    from companion.perception.base import Frame
+    # deferred: loads PIL, cryptography, grpc, ... only when needed
     from companion.sd.runtime import make_detector
 
     t0 = time.monotonic()
@@ -203,7 +205,6 @@ def _model_check(cfg: DroneConfig, image: Any) -> Check:
 def _store_check(cfg: DroneConfig) -> Check:
     if not cfg.store_uri:
         return Check("store", OK, "no store on a service drone")
-    from companion.store import open_store
 
     t0 = time.monotonic()
     try:
@@ -230,6 +231,7 @@ def certs_dir_checks(
     """The fleet CA and this drone's certificate: valid now, days to expiry, signed by the CA."""
     if not certs_dir:
         return [Check("certs", WARN, "no [tls] certs_dir: gRPC runs in plaintext")]
+    # deferred: loads cryptography only when needed
     from cryptography import x509
 
     now = now or dt.datetime.now(dt.UTC)
@@ -293,6 +295,7 @@ def _peer_targets(cfg: DroneConfig) -> dict[str, str]:
 
 
 def _peer_checks(cfg: DroneConfig, timeout_s: float) -> list[Check]:
+    # deferred: loads cryptography, grpc only when needed
     import grpc
 
     from missions.proto.rpc import FleetTLS, make_channel

@@ -14,6 +14,7 @@ def hosted_together(configs: list[DroneConfig]) -> Any:
     Per-drone fields (id, MAVLink link, camera) come from each file; the rest is
     process-wide and must agree, or :class:`ConfigError` names the fields that differ.
     """
+    # deferred: loads PIL, cryptography, grpc, ... only when needed
     from companion.deploy.links import link_options
     from companion.sd.drone import CoordinatorPeer
     from companion.sd.runtime import SdConfig, load_coordinators
@@ -37,6 +38,8 @@ def hosted_together(configs: list[DroneConfig]) -> Any:
         "p_end",
         "seed",
         "state_dir",
+        "peers_mode",
+        "car_share",
     )
     for c in configs:
         if c.role != "sd":
@@ -80,6 +83,7 @@ def hosted_together(configs: list[DroneConfig]) -> Any:
         duration_s=first.duration_s,
         mission_timeout_s=first.mission_wait_s,
         base_station=first.base_station,
+        listen_host=first.listen.rpartition(":")[0] or "127.0.0.1",
         perimeter=first._perimeter(),
         detector=first.model.backend,
         certs_dir=first.certs_dir,
@@ -91,6 +95,7 @@ def hosted_together(configs: list[DroneConfig]) -> Any:
         p_start=first.p_start,
         p_end=first.p_end,
         seed=first.seed,
+        car_share=first.car_share,
         extra={
             "link_options": {c.id: link_options(c.mavlink) for c in configs if c.mavlink},
             "cameras": {k: v for k, v in cams.items() if v.source != "labelled"},

@@ -15,16 +15,13 @@ import asyncio
 import contextlib
 import logging
 from collections.abc import Callable
-from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from dataclasses import dataclass, replace
 
+from companion.mavlink.flight import MavlinkFlight, ScaledLink
 from missions.clock import Clock
 from missions.mavlink.link import COMPANION_CONFIG, LinkConfig
 from missions.mavlink.signing import SigningPolicy, load_fleet_key
 from missions.mavlink.transport import Transport, open_transport
-
-if TYPE_CHECKING:
-    from companion.mavlink.flight import MavlinkFlight, ScaledLink
 
 log = logging.getLogger(__name__)
 
@@ -57,8 +54,6 @@ def link_config(
     opts: LinkOptions, *, base: LinkConfig = COMPANION_CONFIG, time_scale: float = 1.0
 ) -> LinkConfig:
     """The engine's :class:`LinkConfig` for ``opts`` (timeouts stretched by ``time_scale``)."""
-    from dataclasses import replace
-
     return replace(
         base,
         system_id=opts.system_id or base.system_id,
@@ -162,10 +157,6 @@ def open_flight(url: str, opts: LinkOptions, *, clock: Clock, link: ScaledLink) 
     """A :class:`companion.mavlink.flight.MavlinkFlight` on ``url`` with the drone file's identity,
     signing and (by default) a transport that reopens a port that went away; ``link`` carries
     the runtime's scaled timeouts and rates."""
-    from dataclasses import replace
-
-    from companion.mavlink.flight import MavlinkFlight
-
     transport = ReconnectingTransport(url) if opts.reconnect else None
     cfg = link_config(opts, base=link.config, time_scale=link.scale)
     return MavlinkFlight(

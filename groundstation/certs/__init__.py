@@ -25,7 +25,7 @@ from cryptography.hazmat.primitives.asymmetric import ec
 from cryptography.x509.oid import ExtendedKeyUsageOID, NameOID
 
 from missions.errors import InputError
-from missions.proto.roles import ROLES
+from missions.proto.roles import ROLES, caller_from_pem
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9_.-]{0,62}$")
 DEFAULT_HOSTS = ("localhost", "127.0.0.1", "::1")
@@ -179,8 +179,6 @@ def init_fleet(
 
 def fleet_roster(certs_dir: str | Path) -> dict[str, str]:
     """Drone id -> role of every certificate in ``certs_dir`` issued with a role (not the CA)."""
-    from missions.proto.roles import caller_from_pem
-
     roster: dict[str, str] = {}
     for pem in sorted(Path(certs_dir).glob("*.pem")):
         if pem.name == "ca.pem":

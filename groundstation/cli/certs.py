@@ -9,6 +9,7 @@ from missions.cliutil import add_group, number
 
 
 def _init(args: argparse.Namespace) -> int:
+    # deferred: loads cryptography only when needed
     from groundstation.certs import check_members, init_fleet
 
     names = [n.strip() for n in args.drones.split(",") if n.strip()]

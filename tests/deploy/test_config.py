@@ -141,3 +141,52 @@ def test_written_files_round_trip_and_sds_share_one_process(tmp_path: Path) -> N
 def test_dump_config_refuses_what_toml_cannot_hold() -> None:
     with pytest.raises(ValueError, match="cannot write"):
         dump_config({"drone": {"id": object()}})
+
+
+def test_peers_from_the_registry_replace_the_static_lists(tmp_path: Path) -> None:
+    url = "tcp:127.0.0.1:5760"
+    ok = load_config(
+        sd_file(
+            tmp_path,
+            url=url,
+            extra={
+                "fleet": {
+                    "coordinators": None,
+                    "peers": "registry",
+                    "base_station": "10.0.0.1:50051",
+                }
+            },
+        )
+    )
+    assert ok.peers_mode == "registry" and ok.coordinators == () and ok.register
+    assert hosted_together([ok]).coordinators == []  # they come from the registry at run time
+    # Without a base station, with a static list too, or opted out of registering: all named.
+    bad = sd_file(
+        tmp_path,
+        url=url,
+        extra={"fleet": {"peers": "registry", "register": False, "advertise": "two words"}},
+        name="bad.toml",
+    )
+    with pytest.raises(ConfigError) as ei:
+        load_config(bad)
+    assert {p.field for p in ei.value.problems} == {
+        "fleet.base_station",
+        "fleet.register",
+        "fleet.coordinators",
+        "fleet.advertise",
+    }
+    cd = tmp_path / "cd.toml"
+    cd.write_text(
+        dump_config(
+            {
+                "drone": {"id": "cd0", "role": "cd"},
+                "store": {"uri": "sqlite:cd0.sqlite"},
+                "mission": {"fire": "paradise", "groundmap": str(tmp_path)},
+                "fleet": {"peers": "registry", "base_station": "10.0.0.1:50051"},
+                "logging": {"state_dir": str(tmp_path / "state")},
+            }
+        )
+    )
+    cfg = load_config(cd)
+    # A registry CD joins the fleet the registry lists, kept in its state folder.
+    assert cfg.to_cd_config().fleet_file == str(tmp_path / "state" / "cd0.registry-fleet.json")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import threading
 import time
 from pathlib import Path
@@ -17,7 +18,7 @@ sitl_vehicle = pytest.importorskip("sitl.vehicle")
 
 @pytest.mark.slow
 def test_an_sd_from_its_file_reports_health_the_base_station_shows(
-    tmp_path: Path, shared_data: Path
+    tmp_path: Path, shared_data: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
     from companion.sd.runtime import ServiceDroneProcess
     from groundstation.cli.drones import _health_text, poll_sds
@@ -50,6 +51,13 @@ def test_an_sd_from_its_file_reports_health_the_base_station_shows(
                 ).get("detail", "0 frames"):
                     break
                 time.sleep(0.5)
+            # The operator's command (docs/deploy.md, section 5) on the same fleet file.
+            from groundstation.cli import main
+
+            (tmp_path / "fleet.json").write_text(json.dumps({"cds": {}, "sds": target}))
+            capsys.readouterr()
+            rc = main(["gs", "drones", "--fleet", str(tmp_path / "fleet.json")])
+            out = capsys.readouterr().out
         finally:
             proc.stop()
             t.join(30)
@@ -62,6 +70,7 @@ def test_an_sd_from_its_file_reports_health_the_base_station_shows(
     assert checks["model"]["detail"].startswith("person+fire@onnx")
     assert {"disk", "certs"} <= set(checks)
     assert _health_text(row).startswith("OK")
+    assert rc == 0 and out.split()[:2] == ["sd0", target["sd0"]] and "OK" in out
     # The drone's link used the file's identity: component 191 in the vehicle's system.
     link = proc.flights["sd0"].vehicle.link  # type: ignore[attr-defined]
     assert link.mav.srcComponent == 191 and link.mav.srcSystem == 1
