@@ -39,14 +39,13 @@ from missions.cliutil import any_int, finite_float
 from missions.items import MissionItem
 from missions.mavlink import LinkConfig, Vehicle
 from missions.plan_items import home_item
+from sitl.vehicle import SitlFleet
 
 HOME = (39.7596, -121.6219)
 
 
 def _serve_fleet(kwargs: dict[str, Any], conn: Any) -> None:
     """Child process: run a SitlFleet, send its URLs, wait for "stop"."""
-    from sitl.vehicle import SitlFleet
-
     with SitlFleet(**kwargs) as fleet:
         conn.send([v.url for v in fleet.vehicles])
         conn.recv()
@@ -211,9 +210,11 @@ def bench_telemetry(
 
 
 def _plot(path: Path, results: Sequence[dict[str, Any]]) -> None:
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(7, 4))

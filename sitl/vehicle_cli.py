@@ -12,7 +12,9 @@ from pathlib import Path
 from typing import Any
 
 from missions.cliutil import any_int, finite_float, number
+from missions.errors import InputError
 from missions.geodesy import parse_latlon
+from sitl.fault_spec import FaultError, FaultSpec
 
 
 def _hostport(text: str) -> tuple[str, int]:
@@ -153,9 +155,10 @@ def register(subparsers: Any) -> None:
 
 
 def run_vehicle(args: argparse.Namespace) -> int:
-    from missions.errors import InputError
+    # deferred: loads pymavlink, shapely only when needed
     from missions.mavlink import load_fleet_key
-    from sitl.fault_spec import FaultError, FaultSpec
+
+    # deferred: loads pymavlink, shapely only when needed
     from sitl.vehicle import SitlError, SitlFleet
 
     lat, lon, alt = args.home
@@ -214,6 +217,7 @@ def run_vehicle(args: argparse.Namespace) -> int:
 
 
 def run_fault(args: argparse.Namespace) -> int:
+    # deferred: loads pymavlink, shapely only when needed
     from sitl.vehicle import SitlError, control_call
 
     if args.state:

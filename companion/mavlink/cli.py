@@ -9,14 +9,13 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from companion.mavlink.link import connect_companion
 from missions.cliutil import finite_float
 from missions.errors import AeroResQError
 from missions.mavlink import SigningPolicy, load_fleet_key
 
 
 async def _probe(url: str, signing: SigningPolicy | None, settle_s: float) -> dict[str, Any]:
-    from companion.mavlink.link import connect_companion
-
     v = await connect_companion(url, signing=signing)
     try:
         await v.link.sleep(settle_s)

@@ -29,6 +29,7 @@ from missions.items import (
     MAV_CMD_NAV_TAKEOFF,
     MAV_CMD_NAV_WAYPOINT,
     MissionItem,
+    MissionType,
 )
 from missions.mavlink import SigningPolicy, Vehicle
 from missions.mavlink.commands import CommandPolicy
@@ -70,8 +71,11 @@ class Telemetry:
 class FlightLink(Protocol):
     """Flies a mission and reports position; SDs geotag their frames from it."""
 
-    def fly(self, items: Sequence[MissionItem], *, speed_mps: float) -> None:
-        """Upload ``items`` and start flying them (arm, take off, AUTO)."""
+    def fly(
+        self, items: Sequence[MissionItem], *, speed_mps: float, preloaded: bool = False
+    ) -> None:
+        """Upload ``items`` and start flying them (arm, take off, AUTO); ``preloaded``: the
+        base station already uploaded them, so check the autopilot holds them instead."""
         ...
 
     def telemetry(self) -> Telemetry | None:
@@ -89,6 +93,9 @@ def last_nav_seq(v: Vehicle, items: Sequence[MissionItem]) -> int:
     """The vehicle seq whose MISSION_ITEM_REACHED ends ``items`` (``items[0]`` is home)."""
     idx = max((i for i, it in enumerate(items) if i > 0 and it.command in NAV_COMMANDS), default=0)
     return idx + v.mission_seq_offset
+
+
+AIRBORNE_M = 2.0  # armed and this high above home: in the air
 
 
 def takeoff_alt_m(items: Sequence[Any], default_m: float = DEFAULT_TAKEOFF_ALT_M) -> float:
@@ -136,7 +143,9 @@ def scaled_link(
     return ScaledLink(
         config=cfg,
         retry=RetryPolicy(ack_timeout_s=1.5 * k, item_timeout_s=0.25 * k, stall_timeout_s=10.0 * k),
-        commands=CommandPolicy(ack_timeout_s=1.5 * k, in_progress_timeout_s=30.0 * k),
+        commands=CommandPolicy(
+            ack_timeout_s=1.5 * k, in_progress_timeout_s=30.0 * k, confirm_timeout_s=5.0 * k
+        ),
         scale=k,
     )
 
@@ -149,12 +158,23 @@ async def fly_mission(
     alt_m: float | None = None,
     verify: bool = True,
 ) -> None:
-    """Upload ``items`` (home first), take off and start the mission."""
+    """Upload ``items`` (home first), take off and start the mission.
+
+    The speed is commanded once in AUTO: ArduCopter resets to ``WPNAV_SPEED`` on entering
+    AUTO (or GUIDED), so a ``DO_CHANGE_SPEED`` sent before the mode change is lost.
+    """
     await v.upload_mission(items, verify=verify)
     await v.takeoff(alt_m=alt_m if alt_m is not None else takeoff_alt_m(items))
+    await v.start_mission()
     if speed_mps is not None:
         await v.change_speed(speed_mps=speed_mps)
-    await v.start_mission()
+
+
+async def check_preloaded(v: Vehicle, items: Sequence[MissionItem]) -> None:
+    """Raise :class:`MissionVerifyError` unless the autopilot holds ``items`` (home first),
+    compared on the fields it keeps: a drone flies only the mission it was assigned."""
+    d = await v.download_mission()
+    v.verify(v.mission_wire(items), d.wire, mission_type=MissionType.MISSION)
 
 
 async def hover_at(
@@ -240,9 +260,9 @@ class MavlinkFlight:
         fut: Future[T] = asyncio.run_coroutine_threadsafe(coro, self._loop)
         return fut.result(timeout_s)
 
-    async def _fly(self, items: Sequence[MissionItem], speed_mps: float) -> None:
+    async def _fly(self, items: Sequence[MissionItem], speed_mps: float, preloaded: bool) -> None:
         v = self.vehicle
-        for attempt in range(1, self.upload_attempts + 1):
+        for attempt in range(1, 0 if preloaded else self.upload_attempts + 1):
             try:
                 await v.upload_mission(items)
                 break
@@ -250,20 +270,33 @@ class MavlinkFlight:
                 if attempt == self.upload_attempts:
                     raise
                 log.warning("%s: upload attempt %d failed (%s); retrying", self.url, attempt, exc)
-        await v.takeoff(
-            alt_m=takeoff_alt_m(items),
-            timeout_s=120.0 * self.link.scale,
-            arm_timeout_s=self.arm_timeout_s,
-        )
+        if preloaded:
+            await check_preloaded(v, items)
+        st = self._mav.state
+        airborne = st.armed and st.position is not None and st.position.rel_alt_m > AIRBORNE_M
+        if not airborne:  # a new mission for a drone in the air (a re-partition) needs no takeoff
+            await v.takeoff(
+                alt_m=takeoff_alt_m(items),
+                timeout_s=120.0 * self.link.scale,
+                arm_timeout_s=self.arm_timeout_s,
+            )
         await v.start_mission()
         await v.change_speed(speed_mps=speed_mps)
 
-    def fly(self, items: Sequence[MissionItem], *, speed_mps: float) -> None:
-        """Start flying ``items`` in the background; :meth:`wait_airborne` joins it."""
+    def fly(
+        self, items: Sequence[MissionItem], *, speed_mps: float, preloaded: bool = False
+    ) -> None:
+        """Start flying ``items`` in the background; :meth:`wait_airborne` joins it.
+
+        ``preloaded``: the base station uploaded ``items`` over its own link; they are read
+        back and compared (:func:`check_preloaded`) instead of uploaded again.
+        """
         if not items:
             raise FlightError("an empty mission cannot be flown")
         self._items = list(items)
-        fut = asyncio.run_coroutine_threadsafe(self._fly(self._items, speed_mps), self._loop)
+        fut = asyncio.run_coroutine_threadsafe(
+            self._fly(self._items, speed_mps, preloaded), self._loop
+        )
 
         def _done(f: Future[None]) -> None:
             exc = f.exception()
@@ -281,6 +314,10 @@ class MavlinkFlight:
         self._call(
             self.vehicle.goto(lat_deg=lat_deg, lon_deg=lon_deg, alt_m=alt_m), timeout_s=timeout_s
         )
+
+    def rtl(self, *, timeout_s: float | None = 60.0) -> None:
+        """Fly home and land now (RTL): a drone handed off, or one told to come back."""
+        self._call(self.vehicle.rtl(), timeout_s=timeout_s)
 
     def wait_airborne(self, timeout_s: float | None = None) -> None:
         """Block until ``fly()`` has the vehicle in AUTO (raises what went wrong)."""

@@ -9,6 +9,17 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from tqdm import tqdm
+
+from groundstation.upload.uploader import (
+    fly_fleet,
+    jobs_from_manifest,
+    jobs_from_urls,
+    report_json,
+    upload_fleet,
+    urls_from_manifest,
+    watch_fleet,
+)
 from missions.cliutil import finite_float
 from missions.errors import AeroResQError
 from missions.mavlink import SigningPolicy, load_fleet_key
@@ -43,8 +54,6 @@ def _add_link_args(p: argparse.ArgumentParser) -> None:
 
 
 def _targets(args: argparse.Namespace) -> list[tuple[str, str]]:
-    from groundstation.upload.uploader import urls_from_manifest
-
     if args.manifest is not None:
         return urls_from_manifest(args.manifest)
     if not args.to:
@@ -53,8 +62,6 @@ def _targets(args: argparse.Namespace) -> list[tuple[str, str]]:
 
 
 def _bars() -> tuple[Any, list[Any]]:
-    from tqdm import tqdm
-
     bars: list[Any] = []
 
     def factory(label: str, total: int) -> Any:
@@ -74,13 +81,6 @@ def _bars() -> tuple[Any, list[Any]]:
 
 
 def cmd_upload(args: argparse.Namespace) -> int:
-    from groundstation.upload.uploader import (
-        jobs_from_manifest,
-        jobs_from_urls,
-        report_json,
-        upload_fleet,
-    )
-
     if args.manifest is not None:
         jobs = jobs_from_manifest(args.manifest)
     else:
@@ -111,8 +111,6 @@ def cmd_upload(args: argparse.Namespace) -> int:
 
 
 def cmd_fly(args: argparse.Namespace) -> int:
-    from groundstation.upload.uploader import fly_fleet, report_json
-
     def event(name: str, msg: str) -> None:
         print(f"{name}: {msg}", file=sys.stderr)
 
@@ -166,8 +164,6 @@ def _table(rows: list[dict[str, Any]]) -> str:
 
 
 def cmd_watch(args: argparse.Namespace) -> int:
-    from groundstation.upload.uploader import watch_fleet
-
     tty = sys.stdout.isatty() and not args.json and not args.once
 
     def render(rows: list[dict[str, Any]]) -> None:

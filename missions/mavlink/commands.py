@@ -45,6 +45,9 @@ class CommandPolicy:
     max_attempts: int = 5
     in_progress_timeout_s: float = 30.0
     statustext_wait_s: float = 0.2
+    # How long an accepted command may take to show in the telemetry (armed, mode): one or
+    # two HEARTBEATs at 1 Hz of the vehicle's time, longer when it runs behind the clock.
+    confirm_timeout_s: float = 5.0
 
 
 async def send_command(

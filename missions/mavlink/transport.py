@@ -20,9 +20,12 @@ from __future__ import annotations
 import asyncio
 import contextlib
 import random
+import socket
 import threading
 from dataclasses import dataclass
 from typing import Protocol, runtime_checkable
+
+import serial
 
 from missions.mavlink.errors import LinkUrlError
 
@@ -116,8 +119,6 @@ class TcpTransport:
         self._reader, self._writer = await asyncio.open_connection(self._host, self._port)
         sock = self._writer.get_extra_info("socket")
         if sock is not None:
-            import socket
-
             # Small request/answer packets: Nagle would add tens of ms per mission item.
             sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
 
@@ -224,7 +225,6 @@ class SerialTransport:
         self._thread: threading.Thread | None = None
 
     async def open(self) -> None:
-        import serial  # pyserial, a pymavlink dependency
 
         self._port = serial.Serial(self._device, self._baud, timeout=0.1, write_timeout=0)
         loop = asyncio.get_running_loop()

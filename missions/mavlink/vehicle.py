@@ -271,7 +271,7 @@ class Vehicle:
                 return float(m.param_value)
         raise CommandTimeout(f"PARAM_SET {name}", attempts, attempts * timeout_s)
 
-    async def set_mode(self, mode: str, *, confirm_timeout_s: float = 5.0) -> None:
+    async def set_mode(self, mode: str, *, confirm_timeout_s: float | None = None) -> None:
         """Switch to ``mode`` (ArduCopter names; PX4 names or their ArduCopter aliases)."""
         params: tuple[float, ...]
         if self.autopilot is Autopilot.PX4:
@@ -284,7 +284,7 @@ class Vehicle:
         await self.command(MAV_CMD_DO_SET_MODE, params)
         await self.wait_for(
             lambda s: same_mode(self.autopilot, mode, s.mode),
-            timeout_s=confirm_timeout_s,
+            timeout_s=confirm_timeout_s or self.command_policy.confirm_timeout_s,
             what=f"mode {mode}",
         )
 
@@ -321,11 +321,17 @@ class Vehicle:
                 if not transient or clock.monotonic() + retry_every_s > deadline:
                     raise
                 await self.link.sleep(retry_every_s)
-        await self.wait_for(lambda s: s.armed, timeout_s=5.0, what="armed state")
+        await self.wait_for(
+            lambda s: s.armed, timeout_s=self.command_policy.confirm_timeout_s, what="armed state"
+        )
 
     async def disarm(self, *, force: bool = False) -> None:
         await self.command(MAV_CMD_COMPONENT_ARM_DISARM, (0.0, 21196.0 if force else 0.0))
-        await self.wait_for(lambda s: not s.armed, timeout_s=5.0, what="disarmed state")
+        await self.wait_for(
+            lambda s: not s.armed,
+            timeout_s=self.command_policy.confirm_timeout_s,
+            what="disarmed state",
+        )
 
     async def takeoff(
         self,
@@ -392,15 +398,19 @@ class Vehicle:
             await self.set_mode("AUTO")
             return
         await self.wait_for(
-            lambda s: same_mode(self.autopilot, "AUTO", s.mode), timeout_s=5.0, what="mode AUTO"
+            lambda s: same_mode(self.autopilot, "AUTO", s.mode),
+            timeout_s=self.command_policy.confirm_timeout_s,
+            what="mode AUTO",
         )
 
     async def goto(
         self, *, lat_deg: float, lon_deg: float, alt_m: float, speed_mps: float | None = None
     ) -> None:
-        """Fly to a point, ``alt_m`` above home (GUIDED reposition)."""
-        if speed_mps is not None:
-            await self.change_speed(speed_mps=speed_mps)
+        """Fly to a point, ``alt_m`` above home (GUIDED reposition).
+
+        ``speed_mps`` is commanded after the switch to GUIDED: ArduCopter starts GUIDED at
+        ``WPNAV_SPEED``, dropping a speed set before.
+        """
         try:
             await self.command(
                 MAV_CMD_DO_REPOSITION,
@@ -411,6 +421,8 @@ class Vehicle:
                 y=deg_to_e7(lon_deg),
                 z=alt_m,
             )
+            if speed_mps is not None:
+                await self.change_speed(speed_mps=speed_mps)
             return
         except (CommandDenied, CommandTimeout) as exc:
             if isinstance(exc, CommandDenied) and "UNSUPPORTED" not in exc.result:
@@ -438,6 +450,8 @@ class Vehicle:
                 0,
             )
         )
+        if speed_mps is not None:
+            await self.change_speed(speed_mps=speed_mps)
 
     async def rtl(self) -> None:
         if self.autopilot is Autopilot.PX4:

@@ -10,16 +10,15 @@ import time
 from typing import Any
 
 from missions.cliutil import number, positive_float
+from missions.geodesy import parse_latlon
+from sitl.arducopter import ArduCopterError, ArduCopterFleet
 
 
 def _latlon(text: str) -> tuple[float, float]:
     try:
-        lat, lon = (float(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected LAT,LON in degrees, got {text!r}") from None
-    if not (-90 <= lat <= 90 and -180 <= lon <= 180):
-        raise argparse.ArgumentTypeError(f"LAT,LON out of range: {text!r}")
-    return lat, lon
+        return parse_latlon(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -92,8 +91,6 @@ def register(subparsers: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from sitl.arducopter import ArduCopterError, ArduCopterFleet
-
     try:
         fleet = ArduCopterFleet(
             instances=args.instances,

@@ -28,7 +28,7 @@ import subprocess
 import tempfile
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 from missions.errors import AeroResQError
@@ -117,6 +117,7 @@ class Instance:
     home: tuple[float, float]
     workdir: Path
     proc: subprocess.Popen[bytes]
+    t_start_s: float = field(default_factory=time.monotonic)  # host monotonic, at spawn
 
     @property
     def port(self) -> int:
@@ -125,6 +126,11 @@ class Instance:
     @property
     def url(self) -> str:
         return f"tcp:127.0.0.1:{self.port}"
+
+    @property
+    def gcs_url(self) -> str:
+        """Serial 1 (MAVLink too): a second link, as a ground station's telemetry radio."""
+        return f"tcp:127.0.0.1:{self.port + 2}"
 
     @property
     def pid(self) -> int:
@@ -157,6 +163,10 @@ class ArduCopterFleet:
         Lowest ``-I`` number tried; ones whose ports are busy are skipped.
     homes
         One ``(lat, lon)`` per instance, instead of ``home`` + spacing.
+    sysids
+        One system id per instance, instead of ``sysid_base`` + i.
+    instance_params
+        One parameter mapping per instance, added to (and overriding) ``params``.
     """
 
     def __init__(
@@ -174,6 +184,8 @@ class ArduCopterFleet:
         spacing_m: float = 20.0,
         homes: Sequence[tuple[float, float]] | None = None,
         stop_timeout_s: float = 5.0,
+        sysids: Sequence[int] | None = None,
+        instance_params: Sequence[Mapping[str, float]] | None = None,
     ) -> None:
         if not 1 <= instances <= 254:
             raise ArduCopterError(f"--instances must be 1..254, got {instances}")
@@ -183,6 +195,20 @@ class ArduCopterFleet:
             raise ArduCopterError(f"{len(homes)} homes for {instances} instances")
         if not 1 <= sysid_base <= 255 - instances:
             raise ArduCopterError(f"sysid_base {sysid_base} leaves no room for {instances}")
+        if sysids is not None and (
+            len(sysids) != instances
+            or len(set(sysids)) != instances
+            or not all(1 <= s <= 254 for s in sysids)
+        ):
+            raise ArduCopterError(f"need {instances} distinct system ids in 1..254, got {sysids}")
+        if instance_params is not None and len(instance_params) != instances:
+            raise ArduCopterError(
+                f"{len(instance_params)} parameter sets for {instances} instances"
+            )
+        self.sysids = (
+            list(sysids) if sysids is not None else [sysid_base + i for i in range(instances)]
+        )
+        self.instance_params = [dict(p) for p in instance_params or [{}] * instances]
         self.n = instances
         self.home = home
         self.home_alt_m = home_alt_m
@@ -207,15 +233,16 @@ class ArduCopterFleet:
         )
         return float(lat), float(lon)
 
-    def _write_parms(self, wd: Path) -> list[str]:
+    def _write_parms(self, wd: Path, i: int) -> list[str]:
         lines = [
             f"MAV{ch}_{g} {hz:g}" for ch in (1, 2, 3) for g, hz in sorted(self.stream_hz.items())
         ]
         (wd / "streams.parm").write_text("\n".join(lines) + "\n")
         files = [str(self.defaults), "streams.parm"]
-        if self.params:
+        params = {**self.params, **self.instance_params[i]}
+        if params:
             (wd / "extra.parm").write_text(
-                "".join(f"{k} {v:g}\n" for k, v in sorted(self.params.items()))
+                "".join(f"{k} {v:g}\n" for k, v in sorted(params.items()))
             )
             files.append("extra.parm")
         return files
@@ -240,7 +267,7 @@ class ArduCopterFleet:
 
     def _spawn(self, i: int, instance: int) -> Instance:
         wd = Path(tempfile.mkdtemp(prefix=f"arducopter-{instance}-"))
-        defaults = self._write_parms(wd)
+        defaults = self._write_parms(wd, i)
         lat, lon = self._home_of(i)
         cmd = [
             str(self.binary),
@@ -254,7 +281,7 @@ class ArduCopterFleet:
             "-I",
             str(instance),
             "--sysid",
-            str(self.sysid_base + i),
+            str(self.sysids[i]),
             "--home",
             f"{lat:.7f},{lon:.7f},{self.home_alt_m:g},0",
         ]
@@ -269,7 +296,7 @@ class ArduCopterFleet:
         finally:
             out.close()
         log.info("arducopter -I%d pid %d in %s", instance, proc.pid, wd)
-        return Instance(i, instance, self.sysid_base + i, (lat, lon), wd, proc)
+        return Instance(i, instance, self.sysids[i], (lat, lon), wd, proc)
 
     def _wait_listening(self, inst: Instance, timeout_s: float = 20.0) -> None:
         t_end = time.monotonic() + timeout_s

@@ -11,12 +11,15 @@ from __future__ import annotations
 from typing import Any
 
 from sitl.vehicle.autopilot import Vehicle, VehicleConfig, VehicleState
+from sitl.vehicle.control import control_call
+from sitl.vehicle.errors import SitlError
 from sitl.vehicle.modes import MODE_NAMES
-from sitl.vehicle.vehicle_host import SitlError, SitlFleet, SitlVehicle, control_call
+from sitl.vehicle.vehicle_host import SitlFleet, SitlVehicle
 
 
 def bench_load(**kwargs: Any) -> dict[str, Any]:
     """See :func:`sitl.vehicle.bench.bench_load` (imported lazily so ``python -m sitl.vehicle.bench`` runs clean)."""
+    # deferred: bench imports this package; at the top, `python -m sitl.vehicle.bench` warns
     from sitl.vehicle.bench import bench_load as _bench_load
 
     return _bench_load(**kwargs)

@@ -366,12 +366,16 @@ class Vehicle:
         elif kind is FaultKind.GPS:
             self.gps_ok = False
             self._gps_lost_t = now
+        elif kind is FaultKind.DRAIN:  # charge lost, pack still healthy
+            self._drain_to(params["remaining_pct"] / 100.0)
         elif kind is FaultKind.BATTERY:
             self.battery.failed = True
-            rem = params.get("remaining_pct", 3.0) / 100.0
-            self.used_wh = max(self.used_wh, self.airframe.battery_wh * (1.0 - rem))
-            cap_mah = self.params["BATT_CAPACITY"].value
-            self.used_mah = max(self.used_mah, cap_mah * (1.0 - rem))
+            self._drain_to(params.get("remaining_pct", 3.0) / 100.0)
+
+    def _drain_to(self, rem: float) -> None:
+        self.used_wh = max(self.used_wh, self.airframe.battery_wh * (1.0 - rem))
+        cap_mah = self.params["BATT_CAPACITY"].value
+        self.used_mah = max(self.used_mah, cap_mah * (1.0 - rem))
 
     def clear_fault(self, kind: FaultKind) -> None:
         if kind is FaultKind.LINK:
@@ -469,6 +473,10 @@ class Vehicle:
             return ACCEPTED
         self.mode = mode
         self._rtl_phase = None
+        if mode in (AUTO, GUIDED):
+            # ArduCopter re-initialises its waypoint controller on entering these modes:
+            # they start at WPNAV_SPEED, and a DO_CHANGE_SPEED sent before is lost.
+            self._speed_mps = self.wpnav_speed_mps
         if mode != GUIDED:
             self._takeoff_alt = None
         if mode == AUTO:

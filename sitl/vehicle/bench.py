@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import json
 import resource
 import selectors
 import socket
@@ -11,6 +13,7 @@ import time
 from typing import Any
 
 from missions.cliutil import any_int, finite_float, number
+from sitl.vehicle.vehicle_host import SitlFleet
 
 GPI_MSGID = 33  # GLOBAL_POSITION_INT
 
@@ -64,8 +67,6 @@ def bench_load(
         ``frames_received_per_s``, ``position_hz_per_vehicle`` (mean), ``expected_position_hz``,
         ``max_tick_overrun_ms``, ``ticks_per_s``, and the inputs.
     """
-    from sitl.vehicle.vehicle_host import SitlFleet
-
     fleet = SitlFleet(
         instances=instances,
         speedup=speedup,
@@ -140,9 +141,6 @@ def bench_load(
 
 def main(argv: list[str] | None = None) -> int:
     """``python -m sitl.vehicle.bench [--instances N --speedup K --stream-hz H --duration-s S]``."""
-    import argparse
-    import json
-
     p = argparse.ArgumentParser(prog="python -m sitl.vehicle.bench", description=bench_load.__doc__)
     p.add_argument("--instances", type=any_int, default=50)
     p.add_argument("--speedup", type=finite_float, default=10.0)

@@ -21,6 +21,8 @@ from missions.items import MissionItem
 from missions.mavlink import LinkConfig, MissionUploadError, Vehicle
 from missions.mavlink.mission_protocol import MissionProtocol
 from missions.plan_items import sd_mission_items
+from sitl.arducopter import ArduCopterFleet
+from sitl.vehicle import SitlFleet
 
 HOME = (39.7596, -121.6219)
 
@@ -140,9 +142,6 @@ async def _max_during(
 
 
 def main(argv: list[str] | None = None) -> int:
-    from sitl.arducopter import ArduCopterFleet
-    from sitl.vehicle import SitlFleet
-
     p = argparse.ArgumentParser(prog="python -m sitl.vehicle.differential")
     p.add_argument("--speedup", type=float, default=10.0)
     p.add_argument("--binary", default=None)

@@ -1,73 +1,160 @@
 """Put some of an emulation's drones on real ArduCopter SITL processes.
 
-``aeroresq emulate --autopilot arducopter[:N]``: :func:`parse_autopilot` reads the option;
-:func:`start_real` starts N :class:`sitl.arducopter.ArduCopterFleet` instances for the
-first N drones of ``ids`` (the emulation passes its CDs first, then its SDs), each booted
-at that drone's home, at the emulation's speedup and with ``WPNAV_SPEED`` at the SD speed,
-and returns their URLs; the other drones stay on our SITL. Each real instance's mission is
-then uploaded by the base station's uploader (:func:`upload_plans`,
-:func:`groundstation.upload.uploader.upload_one`: envelope check, not-ready retry, read-back
-verify) before the companions connect.
+``aeroresq emulate --autopilot SPEC``: :func:`parse_autopilot` reads which drones (``arducopter``
+all, ``arducopter:N`` the first N of CDs-then-SDs, ``arducopter:cds`` / ``:sds``, or
+``arducopter:cd0,sd3`` by id); :func:`start_for_emulation` starts one
+:class:`sitl.arducopter.ArduCopterFleet` instance per chosen drone, booted at that drone's home
+with its own system id, at the emulation's speedup, and with ``WPNAV_SPEED`` at the speed its
+mission asks (ArduCopter flies GUIDED, RTL and a resumed AUTO at ``WPNAV_SPEED``, not at the
+mission's ``DO_CHANGE_SPEED``: ``sitl/vehicle/README.md``). The other drones stay on our SITL.
+
+Every real drone's mission comes from the base station's uploader
+(:func:`groundstation.upload.uploader.upload_one`: envelope check, not-ready retry, read-back
+verify): a CD's hover mission over serial 0 before its companion connects, an SD's survey
+(:func:`upload_sd_missions`) over serial 1 (a second MAVLink port, as a telemetry radio)
+while its companion holds serial 0; the SD is then assigned the mission with ``preloaded``
+set, reads it back and flies it. Reports go to ``OUT/real_autopilots.json``.
 """
 
 from __future__ import annotations
 
 import asyncio
 import json
+import time
 from collections.abc import Mapping, Sequence
-from dataclasses import asdict, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from groundstation.upload.uploader import UploadJob, VehicleReport, upload_one
 from missions.errors import InputError
-from missions.mavlink import GCS_CONFIG
+from missions.geodesy import haversine_m
+from missions.items import MissionItem
+from missions.mavlink import GCS_CONFIG, LinkConfig, Vehicle
 from missions.missionfiles import MissionFile
 from missions.plan_items import cd_mission_items
-from sitl.arducopter import ArduCopterFleet
+from sitl.arducopter import ArduCopterFleet, Instance
 from sitl.vehicle.autopilot import VehicleConfig
 
+CD_SPEED_MPS = 10.0  # the CD mission's DO_CHANGE_SPEED (companion.cd.runtime)
+CD_ALT_M = 60.0
+REPORT = "real_autopilots.json"
 
-def parse_autopilot(spec: str | None, *, n_drones: int) -> int:
-    """How many drones go on real ArduCopter: ``ours`` (0), ``arducopter`` (all) or
-    ``arducopter:N``."""
+
+def parse_autopilot(spec: str | None, *, cd_ids: Sequence[str], sd_ids: Sequence[str]) -> list[str]:
+    """The drones that go on real ArduCopter for ``--autopilot SPEC`` (``ours``: none)."""
     if spec in (None, "", "ours"):
-        return 0
-    name, _, count = spec.partition(":")
-    if name != "arducopter":
-        raise InputError(f"--autopilot: expected ours, arducopter or arducopter:N, got {spec!r}")
-    if not count:
-        return n_drones
-    try:
-        n = int(count)
-    except ValueError:
-        raise InputError(f"--autopilot arducopter:N: N must be an integer, got {count!r}") from None
-    if not 1 <= n <= n_drones:
-        raise InputError(f"--autopilot arducopter:{n}: the fleet has {n_drones} drones")
-    return n
+        return []
+    order = [*cd_ids, *sd_ids]
+    name, colon, arg = spec.partition(":")
+    if name != "arducopter" or (colon and not arg):
+        raise InputError(
+            "--autopilot: expected ours, arducopter, arducopter:N, arducopter:cds, "
+            f"arducopter:sds or arducopter:ID,ID..., got {spec!r}"
+        )
+    if not arg:
+        return order
+    if arg == "cds":
+        return list(cd_ids)
+    if arg == "sds":
+        return list(sd_ids)
+    if arg.isdigit():
+        n = int(arg)
+        if not 1 <= n <= len(order):
+            raise InputError(f"--autopilot arducopter:{n}: the fleet has {len(order)} drones")
+        return order[:n]
+    ids = [a.strip() for a in arg.split(",")]
+    unknown = [d for d in ids if d not in order]
+    if unknown or len(set(ids)) != len(ids):
+        raise InputError(
+            f"--autopilot {spec}: {', '.join(unknown) or 'a repeated id'} is not one drone of "
+            f"this fleet ({order[0]}..{order[-1]})"
+        )
+    return ids
 
 
-def start_real(
-    *,
-    ids: Sequence[str],
-    homes: Mapping[str, tuple[float, float]],
-    speedup: float,
-    cruise_speed_mps: float,
-    sysids: Mapping[str, int],
-) -> tuple[ArduCopterFleet, dict[str, str]]:
-    """Start one real ArduCopter per id (booted at ``homes[id]``); returns the fleet and URLs."""
-    if not ids:
-        raise InputError("no drones to put on real ArduCopter")
-    base = sysids[ids[0]]
-    if [sysids[i] for i in ids] != list(range(base, base + len(ids))):
-        raise InputError("real ArduCopter drones need consecutive system ids")
-    fleet = ArduCopterFleet(
-        instances=len(ids),
-        homes=[homes[i] for i in ids],
-        speedup=speedup,
-        sysid_base=base,
-        params={"WPNAV_SPEED": round(cruise_speed_mps * 100)},
-    ).start()
-    return fleet, {d: inst.url for d, inst in zip(ids, fleet.instances, strict=True)}
+@dataclass
+class RealAutopilots:
+    """The real instances of one emulation: drone id -> instance, and the fleet to stop."""
+
+    fleet: ArduCopterFleet
+    ids: list[str]
+    out: Path
+
+    def url(self, drone: str) -> str:
+        return self.fleet.instances[self.ids.index(drone)].url
+
+    def gcs_url(self, drone: str) -> str:
+        return self.fleet.instances[self.ids.index(drone)].gcs_url
+
+    def stop(self) -> None:
+        """Record where each real autopilot is (``final`` in the report), then stop them."""
+        try:
+            self.record_final(asyncio.run(asyncio.wait_for(self._final_fixes(), 60.0)))
+        except Exception as exc:  # a starved or dead instance: say so, still stop them all
+            self.record_final({"error": f"{type(exc).__name__}: {exc}"})
+        self.fleet.stop()
+
+    async def _final_fixes(self) -> dict[str, object]:
+        """Each instance's own view over serial 2 (a third link, so the companion and the
+        base station keep theirs): mode, armed, position, height above home."""
+        cfg = LinkConfig(connect_timeout_s=30.0, stream_rate_hz=2.0)
+
+        async def one(inst: Instance) -> dict[str, object]:
+            url = f"tcp:127.0.0.1:{inst.port + 3}"
+            try:
+                v = await Vehicle.connect(url, config=cfg)
+            except Exception as exc:
+                return {"error": f"{type(exc).__name__}: {exc}"}
+            try:
+                # simulated s per wall s now (over 2 wall s) and on average since spawn (the
+                # simulation starts on the first connection, a second or two later): below
+                # the speedup = behind the fleet clock
+                with v.link.subscribe({"ATTITUDE"}, maxsize=1, drop_oldest=True) as sub:
+                    b0, t0 = int((await sub.next(20.0)).time_boot_ms) / 1000.0, time.monotonic()
+                    await asyncio.sleep(2.0)
+                    boot_s, t1 = int((await sub.next(20.0)).time_boot_ms) / 1000.0, time.monotonic()
+                sim_speed = (boot_s - b0) / (t1 - t0)
+                sim_speed_avg = boot_s / (t1 - inst.t_start_s)
+                s = await v.wait_for(lambda s: s.position is not None, timeout_s=20.0, what="fix")
+                p = s.position
+                assert p is not None
+                home = inst.home
+                return {
+                    "mode": s.mode,
+                    "armed": s.armed,
+                    "lat_deg": p.lat_deg,
+                    "lon_deg": p.lon_deg,
+                    "rel_alt_m": round(p.rel_alt_m, 1),
+                    "from_home_m": round(haversine_m(p.lat_deg, p.lon_deg, *home), 1),
+                    "reached": list(s.reached)[-3:],
+                    "sim_s": round(boot_s, 1),
+                    "sim_speed": round(sim_speed, 2),
+                    "sim_speed_since_spawn": round(sim_speed_avg, 2),
+                }
+            except Exception as exc:
+                return {"error": f"{type(exc).__name__}: {exc}"}
+            finally:
+                await v.close()
+
+        got = await asyncio.gather(*(one(i) for i in self.fleet.instances))
+        return dict(zip(self.ids, got, strict=True))
+
+    def record_final(self, final: Mapping[str, object]) -> None:
+        path = self.out / REPORT
+        data = json.loads(path.read_text()) if path.exists() else {}
+        data["final"] = dict(final)
+        path.write_text(json.dumps(data, indent=2))
+
+    def record(self, key: str, reports: Sequence[VehicleReport]) -> None:
+        """Add the uploads to ``OUT/real_autopilots.json``."""
+        path = self.out / REPORT
+        data = json.loads(path.read_text()) if path.exists() else {}
+        data["drones"] = {
+            d: {"url": i.url, "gcs_url": i.gcs_url, "pid": i.pid, "sysid": i.sysid}
+            for d, i in zip(self.ids, self.fleet.instances, strict=True)
+        }
+        data[key] = [asdict(r) for r in reports]
+        path.write_text(json.dumps(data, indent=2))
 
 
 def upload_plans(
@@ -85,6 +172,12 @@ def upload_plans(
     return asyncio.run(go())
 
 
+def _check(reports: Sequence[VehicleReport]) -> None:
+    bad = [r for r in reports if not r.ok]
+    if bad:
+        raise InputError(f"{bad[0].name}: base-station upload failed: {bad[0].error}")
+
+
 def start_for_emulation(
     spec: str,
     *,
@@ -94,48 +187,55 @@ def start_for_emulation(
     speedup: float,
     sd_speed_mps: float,
     out: Path,
-) -> tuple[ArduCopterFleet, dict[str, str]]:
-    """The emulation's hook: the first N of CDs-then-SDs on real ArduCopter, each given its
-    mission by the base station's uploader; reports go to ``out/real_autopilots.json``."""
+) -> tuple[RealAutopilots, dict[str, str]]:
+    """The emulation's hook: start the drones ``spec`` names on real ArduCopter and upload
+    the CDs' missions; returns them and each one's serial-0 URL (for its companion)."""
     by_id = dict(zip([*sd_ids, *cd_ids], configs, strict=True))
-    order = [*cd_ids, *sd_ids]
-    n = parse_autopilot(spec, n_drones=len(order))
-    ids = sorted(order[:n], key=lambda d: by_id[d].sysid)  # consecutive system ids
-    homes = {d: by_id[d].home for d in ids}
-    fleet, urls = start_real(
-        ids=ids,
-        homes=homes,
+    ids = parse_autopilot(spec, cd_ids=cd_ids, sd_ids=sd_ids)
+    if not ids:
+        raise InputError("no drones to put on real ArduCopter")
+    fleet = ArduCopterFleet(
+        instances=len(ids),
+        homes=[by_id[d].home for d in ids],
+        sysids=[by_id[d].sysid for d in ids],
         speedup=speedup,
-        cruise_speed_mps=sd_speed_mps,
-        sysids={d: by_id[d].sysid for d in ids},
-    )
+        instance_params=[
+            {"WPNAV_SPEED": round(100 * (CD_SPEED_MPS if d in cd_ids else sd_speed_mps))}
+            for d in ids
+        ],
+    ).start()
+    real = RealAutopilots(fleet, ids, out)
     try:
+        cds = [d for d in ids if d in cd_ids]
         missions = {
             d: MissionFile(
                 items=cd_mission_items(
-                    home_latlon=homes[d], hover_latlon=homes[d], alt_m=60.0, speed_mps=10.0
+                    home_latlon=by_id[d].home,
+                    hover_latlon=by_id[d].home,
+                    alt_m=CD_ALT_M,
+                    speed_mps=CD_SPEED_MPS,
                 )
             )
-            for d in ids
-            if d in cd_ids
+            for d in cds
         }
-        reports = upload_plans({d: urls[d] for d in missions}, missions)
-        (out / "real_autopilots.json").write_text(
-            json.dumps(
-                {
-                    "drones": {
-                        d: {"url": urls[d], "pid": i.pid}
-                        for d, i in zip(ids, fleet.instances, strict=True)
-                    },
-                    "uploads": [asdict(r) for r in reports],
-                },
-                indent=2,
-            )
-        )
-        bad = [r for r in reports if not r.ok]
-        if bad:
-            raise InputError(f"{bad[0].name}: base-station upload failed: {bad[0].error}")
+        reports = upload_plans({d: real.url(d) for d in cds}, missions)
+        real.record("uploads", reports)
+        _check(reports)
     except BaseException:
         fleet.stop()
         raise
-    return fleet, urls
+    return real, {d: real.url(d) for d in ids}
+
+
+def upload_sd_missions(
+    real: RealAutopilots, missions: Mapping[str, Sequence[MissionItem]]
+) -> set[str]:
+    """Upload the real SDs' missions over serial 1 with the base station's uploader; returns
+    the SDs so given theirs (assign them with ``preloaded``). Raises on a failed upload."""
+    sds = [d for d in real.ids if d in missions]
+    reports = upload_plans(
+        {d: real.gcs_url(d) for d in sds}, {d: MissionFile(items=list(missions[d])) for d in sds}
+    )
+    real.record("sd_uploads", reports)
+    _check(reports)
+    return set(sds)

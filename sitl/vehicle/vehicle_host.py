@@ -22,110 +22,35 @@ from __future__ import annotations
 
 import collections
 import contextlib
-import json
 import random
 import selectors
 import socket
 import threading
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import replace
 from typing import Any
-
-from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from missions.clock import Clock, SystemClock
 from missions.energy import Airframe
-from missions.errors import AeroResQError
 from missions.geodesy import destination_deg
-from missions.mavlink.signing import signing_timestamp
-from sitl.fault_spec import FaultError, FaultKind, FaultSpec, check_params, parse_kind
+from sitl.fault_schedule import FaultActions, FaultSchedule
+from sitl.fault_spec import (
+    VEHICLE_KINDS,
+    FaultError,
+    FaultKind,
+    FaultSpec,
+    check_params,
+    parse_kind,
+)
 from sitl.vehicle.autopilot import (
-    UNSIGNED_OK,
     Vehicle,
     VehicleConfig,
     VehicleState,
 )
-
-MAX_TCP_BACKLOG_BYTES = 512 * 1024  # a stalled client gets drops, like a full UART buffer
-
-
-class SitlError(AeroResQError):
-    """The SITL could not start or was asked something impossible."""
-
-
-class _Channel:
-    """One way in and out of a vehicle: its TCP client or its UDP output."""
-
-    kind = "?"
-
-    def __init__(
-        self,
-        signing_key: bytes | None = None,
-        streams: dict[tuple[int, int, int], int] | None = None,
-    ) -> None:
-        self.parser = mavlink2.MAVLink(None)
-        self.parser.robust_parsing = True
-        self.pending: list[bytes] = []
-        self.rejected = 0
-        self.signed = signing_key is not None
-        if signing_key is not None:
-            self.parser.signing.secret_key = signing_key
-            self.parser.signing.timestamp = signing_timestamp()
-            self.parser.signing.allow_unsigned_callback = lambda _mav, msgid: msgid in UNSIGNED_OK
-            if streams is not None:
-                # The vehicle's last timestamp per (link id, system, component), shared by all
-                # its channels and kept across connections: a frame captured on one connection
-                # and replayed on the next is as old as it was (MAVLink 2 signing, replay).
-                self.parser.signing.stream_timestamps = streams
-
-    def parse(self, data: bytes) -> list[Any]:
-        if self.signed:
-            # "now" for a new stream's one-minute window follows the wall clock
-            sg = self.parser.signing
-            sg.timestamp = max(sg.timestamp, signing_timestamp())
-        try:
-            msgs = self.parser.parse_buffer(data)
-        except Exception:  # pymavlink raises on some corrupt frames even when robust
-            return []
-        if not msgs:
-            return []
-        out = []
-        for m in msgs:
-            if m.get_type() != "BAD_DATA":
-                out.append(m)
-            elif "signature" in str(getattr(m, "reason", "")):
-                self.rejected += 1
-        return out
-
-
-class _TcpChannel(_Channel):
-    kind = "tcp"
-
-    def __init__(
-        self,
-        sock: socket.socket,
-        signing_key: bytes | None = None,
-        streams: dict[tuple[int, int, int], int] | None = None,
-    ) -> None:
-        super().__init__(signing_key, streams)
-        self.sock = sock
-        self.outbuf = bytearray()
-        self.want_write = False
-
-
-class _UdpChannel(_Channel):
-    kind = "udp"
-
-    def __init__(
-        self,
-        sock: socket.socket,
-        dest: tuple[str, int],
-        signing_key: bytes | None = None,
-        streams: dict[tuple[int, int, int], int] | None = None,
-    ) -> None:
-        super().__init__(signing_key, streams)
-        self.sock = sock
-        self.dest = dest
+from sitl.vehicle.channels import MAX_TCP_BACKLOG_BYTES, Channel, TcpChannel, UdpChannel
+from sitl.vehicle.control import ControlPort, answer
+from sitl.vehicle.errors import SitlError
 
 
 class SitlVehicle:
@@ -140,8 +65,8 @@ class SitlVehicle:
         self.listener = listener
         self.tcp_port: int = listener.getsockname()[1]
         self.host: str = fleet.host
-        self.client: _TcpChannel | None = None
-        self.udp: _UdpChannel | None = None
+        self.client: TcpChannel | None = None
+        self.udp: UdpChannel | None = None
         self.delayed_out: collections.deque[tuple[float, Any, bytes]] = collections.deque()
         self.delayed_in: collections.deque[tuple[float, Any, Any]] = collections.deque()
         self.rng = random.Random(vehicle.cfg.seed * 1000 + index)
@@ -267,9 +192,13 @@ class SitlFleet:
         self._wake_r, self._wake_w = socket.socketpair()
         self._wake_w.setblocking(False)
         self.vehicles: list[SitlVehicle] = []
-        self._timed: list[tuple[float, int, FaultKind, dict[str, float], bool]] = []
-        self._control_clients: dict[socket.socket, bytearray] = {}
-        self._control_listener: socket.socket | None = None
+        # The one fault scheduler, on this fleet's clock: faults due later and their clearing.
+        self._faults = FaultSchedule(
+            [],
+            clock=self.clock,
+            actions=FaultActions(vehicle_fault=self._apply, vehicle_clear=self._clear_spec),
+        )
+        self._control: ControlPort | None = None
         self.t_start = 0.0
         # load figures for benchmarks
         self.frames_sent = 0
@@ -294,6 +223,7 @@ class SitlFleet:
             return self
         now = self.clock.monotonic()
         self.t_start = now
+        self._faults.t0_s = now  # specs' times count from the fleet start
         try:
             for i, cfg in enumerate(self.configs):
                 port = 0 if self.base_port == 0 else self.base_port + 10 * i
@@ -308,13 +238,12 @@ class SitlFleet:
                     us = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
                     us.bind((self.host if self.host != "0.0.0.0" else "", 0))
                     us.setblocking(False)
-                    sv.udp = _UdpChannel(us, self.udp_out, cfg.signing_key, v.signing_streams)
+                    sv.udp = UdpChannel(us, self.udp_out, cfg.signing_key, v.signing_streams)
                     self._sel.register(us, selectors.EVENT_READ, ("udp", sv))
             if self.control_port_req is not None:
                 cs = self._listen(self.control_port_req, "the control channel")
-                self._control_listener = cs
-                self.control_port = cs.getsockname()[1]
-                self._sel.register(cs, selectors.EVENT_READ, ("control_listen", None))
+                self._control = ControlPort(cs, self._sel, self.control_request)
+                self.control_port = self._control.port
         except BaseException:
             self._close_all()
             raise
@@ -358,9 +287,8 @@ class SitlFleet:
                 socks.append(sv.client.sock)
             if sv.udp is not None:
                 socks.append(sv.udp.sock)
-        socks.extend(self._control_clients)
-        if self._control_listener is not None:
-            socks.append(self._control_listener)
+        if self._control is not None:
+            socks.extend(self._control.sockets())
         for s in socks:
             with contextlib.suppress(Exception):
                 self._sel.unregister(s)
@@ -387,17 +315,20 @@ class SitlFleet:
         """
         k = kind if isinstance(kind, FaultKind) else parse_kind(kind)
         p = check_params(k, params)
-        self._vehicle(index)
+        self.vehicle_at(index)
+        dur = p.pop("duration_s", None)
         with self._lock:
-            now = self.clock.monotonic()
-            self.vehicles[index].vehicle.apply_fault(k, p, now)
-            if "duration_s" in p:
-                self._timed.append((now + p["duration_s"], index, k, p, False))
+            # Through the scheduler, due now: it fires at once and clears it after ``dur``.
+            at_s = self._faults.elapsed_s()
+            self._faults.add(
+                FaultSpec(kind=k, target=str(index), at_s=at_s, duration_s=dur, params=p)
+            )
+            self._faults.run_due()
 
     def clear(self, index: int, kind: FaultKind | str) -> None:
         """End a fault (link, loss, latency, gps) on vehicle ``index``."""
         k = kind if isinstance(kind, FaultKind) else parse_kind(kind)
-        self._vehicle(index)
+        self.vehicle_at(index)
         with self._lock:
             self.vehicles[index].vehicle.clear_fault(k)
 
@@ -405,12 +336,11 @@ class SitlFleet:
         """Schedule ``spec`` (its ``at_s`` counts from the fleet start) on ``index``
         (default: the trailing number of ``spec.target``)."""
         i = spec.vehicle_index if index is None else index
-        self._vehicle(i)
-        p = dict(spec.params)
-        if spec.duration_s is not None:
-            p["duration_s"] = spec.duration_s
+        self.vehicle_at(i)
+        if spec.kind not in VEHICLE_KINDS:
+            raise FaultError(f"a SITL vehicle cannot inject {spec.kind.value!r} (fault {spec})")
         with self._lock:
-            self._timed.append((self.t_start + spec.at_s, i, spec.kind, p, True))
+            self._faults.add(replace(spec, target=str(i)))
 
     def wake(self) -> None:
         """Make the loop tick now (after a ``VirtualClock`` advance, say)."""
@@ -449,7 +379,8 @@ class SitlFleet:
             time.sleep(poll_s)
         return predicate()
 
-    def _vehicle(self, index: int) -> SitlVehicle:
+    def vehicle_at(self, index: int) -> SitlVehicle:
+        """Vehicle ``index``; :class:`FaultError` names the valid range."""
         if not (0 <= index < len(self.vehicles)):
             raise FaultError(
                 f"no vehicle {index}: this fleet has {len(self.vehicles)} (0..{len(self.vehicles) - 1})"
@@ -467,7 +398,7 @@ class SitlFleet:
                     now = self.clock.monotonic()
                     for key, mask in events:
                         self._dispatch(key, mask, now)
-                    self._timed_faults(now)
+                    self._faults.run_due()
                     for sv in self.vehicles:
                         self._deliver_delayed_in(sv, now)
                         sv.vehicle.update(now)
@@ -479,22 +410,14 @@ class SitlFleet:
             self.error = exc
             raise
 
-    def _timed_faults(self, now: float) -> None:
-        if not self._timed:
-            return
-        keep = []
-        for t, i, kind, p, is_start in self._timed:
-            if now < t:
-                keep.append((t, i, kind, p, is_start))
-                continue
-            v = self.vehicles[i].vehicle
-            if is_start:
-                v.apply_fault(kind, p, now)
-                if "duration_s" in p:
-                    keep.append((now + p["duration_s"], i, kind, p, False))
-            else:
-                v.clear_fault(kind)
-        self._timed = keep
+    # The scheduler's actions (called with the lock held: from the loop, inject or run_due).
+    def _apply(self, target: str, spec: FaultSpec) -> None:
+        self.vehicles[int(target)].vehicle.apply_fault(
+            spec.kind, dict(spec.params), self.clock.monotonic()
+        )
+
+    def _clear_spec(self, target: str, spec: FaultSpec) -> None:
+        self.vehicles[int(target)].vehicle.clear_fault(spec.kind)
 
     def _dispatch(self, key: selectors.SelectorKey, mask: int, now: float) -> None:
         what, sv = key.data
@@ -507,10 +430,10 @@ class SitlFleet:
                 self._write_tcp(sv, sv.client)
         elif what == "udp":
             self._read_udp(sv, now)
-        elif what == "control_listen":
-            self._accept_control()
-        elif what == "control":
-            self._read_control(key.fileobj)  # type: ignore[arg-type]
+        elif what == "control_listen" and self._control is not None:
+            self._control.accept()
+        elif what == "control" and self._control is not None:
+            self._control.read(key.fileobj)  # type: ignore[arg-type]
         elif what == "wake":
             with contextlib.suppress(OSError):
                 self._wake_r.recv(4096)
@@ -522,7 +445,7 @@ class SitlFleet:
             return
         s.setblocking(False)
         s.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-        sv.client = _TcpChannel(s, sv.vehicle.cfg.signing_key, sv.vehicle.signing_streams)
+        sv.client = TcpChannel(s, sv.vehicle.cfg.signing_key, sv.vehicle.signing_streams)
         sv.vehicle.client_connected = True
         self._sel.unregister(sv.listener)  # one client at a time; others wait in the backlog
         self._sel.register(s, selectors.EVENT_READ, ("tcp", sv))
@@ -569,7 +492,7 @@ class SitlFleet:
                 return  # e.g. ICMP port unreachable from a closed peer
             self._incoming(sv, u, data, now)
 
-    def _incoming(self, sv: SitlVehicle, chan: _Channel, data: bytes, now: float) -> None:
+    def _incoming(self, sv: SitlVehicle, chan: Channel, data: bytes, now: float) -> None:
         v = sv.vehicle
         before = chan.rejected
         msgs = chan.parse(data)
@@ -618,7 +541,7 @@ class SitlFleet:
             ready.append((chan, buf))
         if not ready:
             return
-        chans: list[_Channel] = [c for c in (sv.client, sv.udp) if c is not None]
+        chans: list[Channel] = [c for c in (sv.client, sv.udp) if c is not None]
         for c in chans:
             c.pending = [buf for ch, buf in ready if ch is None or ch is c]
         for c in chans:
@@ -628,23 +551,23 @@ class SitlFleet:
             self.frames_sent += len(c.pending)
             self.bytes_sent += len(data)
             c.pending = []
-            if isinstance(c, _TcpChannel):
+            if isinstance(c, TcpChannel):
                 if len(c.outbuf) > MAX_TCP_BACKLOG_BYTES:
                     self.frames_dropped += 1
                     continue
                 c.outbuf += data
                 self._write_tcp(sv, c)
-            elif isinstance(c, _UdpChannel):
+            elif isinstance(c, UdpChannel):
                 with contextlib.suppress(OSError):
                     c.sock.sendto(data, c.dest) if len(data) < 60000 else self._udp_split(c, ready)
 
-    def _udp_split(self, c: _UdpChannel, ready: list[tuple[Any, bytes]]) -> None:
+    def _udp_split(self, c: UdpChannel, ready: list[tuple[Any, bytes]]) -> None:
         for ch, buf in ready:
             if ch is None or ch is c:
                 with contextlib.suppress(OSError):
                     c.sock.sendto(buf, c.dest)
 
-    def _write_tcp(self, sv: SitlVehicle, c: _TcpChannel) -> None:
+    def _write_tcp(self, sv: SitlVehicle, c: TcpChannel) -> None:
         if c.outbuf:
             try:
                 n = c.sock.send(c.outbuf)
@@ -661,114 +584,9 @@ class SitlFleet:
             self._sel.modify(c.sock, ev, ("tcp", sv))
 
     # ------------------------------------------------------------------ control channel
-    def _accept_control(self) -> None:
-        assert self._control_listener is not None
-        try:
-            s, _ = self._control_listener.accept()
-        except OSError:
-            return
-        s.setblocking(False)
-        self._control_clients[s] = bytearray()
-        self._sel.register(s, selectors.EVENT_READ, ("control", None))
-
-    def _read_control(self, s: socket.socket) -> None:
-        try:
-            data = s.recv(65536)
-        except (BlockingIOError, InterruptedError):
-            return
-        except OSError:
-            data = b""
-        if not data:
-            self._close_control(s)
-            return
-        buf = self._control_clients[s]
-        buf += data
-        while b"\n" in buf:
-            line, _, rest = bytes(buf).partition(b"\n")
-            buf[:] = rest
-            if line.strip():
-                reply = self.control_request(line.decode("utf-8", "replace"))
-                try:
-                    s.setblocking(True)
-                    s.sendall((json.dumps(reply) + "\n").encode())
-                    s.setblocking(False)
-                except OSError:
-                    self._close_control(s)
-                    return
-
-    def _close_control(self, s: socket.socket) -> None:
-        with contextlib.suppress(Exception):
-            self._sel.unregister(s)
-        self._control_clients.pop(s, None)
-        with contextlib.suppress(OSError):
-            s.close()
-
     def control_request(self, line: str) -> dict[str, Any]:
-        """Answer one control-channel request (a JSON object on one line).
-
-        ``{"op": "inject", "vehicle": 0, "kind": "link", "duration_s": 30}``,
-        ``{"op": "clear", "vehicle": 0, "kind": "link"}``,
-        ``{"op": "schedule", "spec": "kill:sd0@240"}``,
-        ``{"op": "state", "vehicle": 0}`` or ``{"op": "list"}``.
-        Replies ``{"ok": true, ...}`` or ``{"ok": false, "error": "..."}``.
-        """
-        try:
-            req = json.loads(line)
-            if not isinstance(req, dict):
-                raise FaultError("a control request is a JSON object")
-            op = req.get("op")
-            if op == "inject":
-                params = {k: v for k, v in req.items() if k not in ("op", "vehicle", "kind")}
-                self.inject(int(req["vehicle"]), str(req["kind"]), **params)
-                return {"ok": True}
-            if op == "clear":
-                self.clear(int(req["vehicle"]), str(req["kind"]))
-                return {"ok": True}
-            if op == "schedule":
-                spec = FaultSpec.parse(str(req["spec"]))
-                idx = req.get("vehicle")
-                self.schedule(spec, index=None if idx is None else int(idx))
-                return {"ok": True}
-            if op == "state":
-                st = self._vehicle(int(req["vehicle"])).vehicle.state(self.clock.monotonic())
-                return {"ok": True, "state": _state_dict(st)}
-            if op == "list":
-                return {
-                    "ok": True,
-                    "vehicles": [
-                        {"index": sv.index, "sysid": sv.sysid, "url": sv.url}
-                        for sv in self.vehicles
-                    ],
-                }
-            raise FaultError(f"unknown op {op!r}; expected inject, clear, schedule, state or list")
-        except (AeroResQError, KeyError, ValueError, TypeError) as exc:
-            msg = f"missing field {exc}" if isinstance(exc, KeyError) else str(exc)
-            return {"ok": False, "error": msg}
+        """Answer one control-channel request (see :func:`sitl.vehicle.control.answer`)."""
+        return answer(self, line)
 
 
-def _state_dict(st: VehicleState) -> dict[str, Any]:
-    from dataclasses import asdict
-
-    d = asdict(st)
-    d["mission_reached"] = list(st.mission_reached)
-    d["mission_log"] = [list(x) for x in st.mission_log]
-    return d
-
-
-def control_call(
-    address: tuple[str, int], request: dict[str, Any], *, timeout_s: float = 5.0
-) -> dict[str, Any]:
-    """Send one request to a fleet's control port and return the reply."""
-    with socket.create_connection(address, timeout=timeout_s) as s:
-        s.sendall((json.dumps(request) + "\n").encode())
-        buf = b""
-        while b"\n" not in buf:
-            chunk = s.recv(65536)
-            if not chunk:
-                raise SitlError(f"control port {address[0]}:{address[1]} closed without a reply")
-            buf += chunk
-    reply: dict[str, Any] = json.loads(buf.split(b"\n", 1)[0])
-    return reply
-
-
-__all__ = ["SitlError", "SitlFleet", "SitlVehicle", "VehicleConfig", "VehicleState", "control_call"]
+__all__ = ["SitlFleet", "SitlVehicle"]
