@@ -26,9 +26,11 @@ import math
 from collections.abc import Sequence
 from typing import Protocol, runtime_checkable
 
+import shapely
 from shapely.geometry.base import BaseGeometry
 
 from missions.errors import InputError
+from missions.geodesy import EARTH_RADIUS_M
 from missions.perimeter import Perimeter, area_m2, as_multipolygon
 
 
@@ -131,11 +133,9 @@ def grow_geometry(geometry: BaseGeometry, *, distance_m: float) -> BaseGeometry:
     """Buffer a (lon, lat) geometry outward by metres, in a local metric frame."""
     if distance_m <= 0:
         return geometry
-    import shapely
 
     _w, s, _e, n = geometry.bounds
     lat0 = math.radians((s + n) / 2)
-    from missions.geodesy import EARTH_RADIUS_M
 
     k = math.pi * EARTH_RADIUS_M / 180.0
     sx, sy = k * math.cos(lat0), k

@@ -16,7 +16,7 @@ Trip.of(gm, route)                                a guided trip at the mode's sp
 
 from companion.escape.blocked import route_blocked
 from companion.escape.congestion import TrafficLoad
-from companion.escape.groundmap import GroundMap, GroundMapError, PrunedMap, load_groundmap
+from companion.escape.groundmap import GroundMap, PrunedMap, load_groundmap
 from companion.escape.modal import ModalPlanner
 from companion.escape.modes import FOOT_SPEED_MPS, edge_time_s, request_mode
 from companion.escape.planners import FastPlanner, PaperPlanner, make_planner
@@ -37,7 +37,6 @@ __all__ = [
     "EscapePlanner",
     "FastPlanner",
     "GroundMap",
-    "GroundMapError",
     "ModalPlanner",
     "NoEscapeRoute",
     "OutsideGroundMap",

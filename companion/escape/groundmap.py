@@ -1,32 +1,8 @@
-"""The ground-map artifact at run time: load it, and prune it by a fire perimeter.
+"""The ground map at run time: a road graph in flat arrays, pruned by a fire perimeter.
 
-The artifact is written by ``aeroresq gs groundmap build`` (``groundstation.groundmap``)
-as a folder with ``groundmap.npz`` (arrays) and ``groundmap.json`` (metadata). Its
-layout, format ``aeroresq-groundmap/1``:
-
-================== ======= ==========================================================
-array              shape   meaning
-================== ======= ==========================================================
-node_lat_deg       (N,)    node latitude
-node_lon_deg       (N,)    node longitude
-node_osmid         (N,)    OSM node id (or a synthetic id)
-node_elev_m        (N,)    node elevation (0 with ``--flat``)
-edge_u, edge_v     (E,)    end nodes of each undirected edge; geometry runs u → v
-edge_length_m      (E,)    haversine length along the geometry
-edge_gain_fwd_m    (E,)    summed climbs walking u → v (sampled along the geometry); with
-                           a slope grid as the source: ∫tan(slope)ds, both ways alike
-edge_gain_rev_m    (E,)    summed climbs walking v → u
-edge_highway       (E,)    index into ``meta["highway_classes"]``
-edge_speed_kph     (E,)    car speed: OSM maxspeed, else class mean (optional; NaN unknown)
-edge_lanes         (E,)    lanes per direction from OSM ``lanes`` (optional; default 1)
-geom_offsets       (E+1,)  edge i's vertices are ``geom_*[geom_offsets[i]:geom_offsets[i+1]]``
-geom_lat_deg/lon   (G,)    edge vertices, first = u, last = v
-arc_indptr         (N+1,)  CSR over directed arcs (two per edge: people on foot walk
-arc_dst            (2E,)   both ways on every road, also one-way roads of a drive graph)
-arc_edge           (2E,)   the edge each arc walks
-arc_rev            (2E,)   True when the arc walks the edge v → u
-edge_bbox_wsen     (E, 4)  each edge geometry's west, south, east, north (optional)
-================== ======= ==========================================================
+:func:`load_groundmap` reads the artifact of ``aeroresq gs groundmap build``; its format
+(``aeroresq-groundmap/1``: the arrays, their shapes and meanings) is
+:mod:`missions.groundmap_artifact`, shared with the builder in ``groundstation.groundmap``.
 
 Pruning (:meth:`GroundMap.with_fire`) happens on every perimeter version, so it is
 vectorised: the edge LineStrings live in a local metric frame
@@ -35,7 +11,6 @@ vectorised: the edge LineStrings live in a local metric frame
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass, field
 from functools import cached_property
@@ -48,60 +23,20 @@ from numpy.typing import NDArray
 from scipy.spatial import cKDTree
 from shapely.geometry.base import BaseGeometry
 
-from missions.errors import InputError, MissingDataError
+from missions.errors import InputError
 from missions.geodesy import LocalENU
-from missions.perimeter import Perimeter
-
-FORMAT = "aeroresq-groundmap/1"
-NPZ_NAME = "groundmap.npz"
-META_NAME = "groundmap.json"
-GEOJSON_NAME = "groundmap.geojson"
-
-_REQUIRED = (
-    "node_lat_deg",
-    "node_lon_deg",
-    "node_osmid",
-    "node_elev_m",
-    "edge_u",
-    "edge_v",
-    "edge_length_m",
-    "edge_gain_fwd_m",
-    "edge_gain_rev_m",
-    "edge_highway",
-    "geom_offsets",
-    "geom_lat_deg",
-    "geom_lon_deg",
-    "arc_indptr",
-    "arc_dst",
-    "arc_edge",
-    "arc_rev",
+from missions.groundmap_artifact import (
+    FORMAT,
+    REQUIRED_ARRAYS,
+    GroundMapError,
+    arcs_from_edges,
+    read_artifact,
 )
+from missions.perimeter import Perimeter
 
 FloatArray = NDArray[np.float64]
 IntArray = NDArray[np.int64]
 BoolArray = NDArray[np.bool_]
-
-
-class GroundMapError(InputError):
-    """A ground-map artifact is missing pieces, from another format, or inconsistent."""
-
-
-def arcs_from_edges(n_nodes: int, edge_u: IntArray, edge_v: IntArray) -> dict[str, NDArray[Any]]:
-    """The CSR arc arrays (two arcs per undirected edge), sorted by source node."""
-    e = np.arange(len(edge_u), dtype=np.int64)
-    src = np.concatenate([edge_u, edge_v]).astype(np.int64)
-    dst = np.concatenate([edge_v, edge_u]).astype(np.int64)
-    arc_edge = np.concatenate([e, e])
-    arc_rev = np.concatenate([np.zeros(len(e), bool), np.ones(len(e), bool)])
-    order = np.argsort(src, kind="stable")
-    indptr = np.zeros(n_nodes + 1, dtype=np.int64)
-    np.cumsum(np.bincount(src, minlength=n_nodes), out=indptr[1:])
-    return {
-        "arc_indptr": indptr,
-        "arc_dst": dst[order],
-        "arc_edge": arc_edge[order],
-        "arc_rev": arc_rev[order],
-    }
 
 
 class GroundMap:
@@ -112,7 +47,7 @@ class GroundMap:
     """
 
     def __init__(self, arrays: dict[str, NDArray[Any]], meta: dict[str, Any]) -> None:
-        missing = [k for k in _REQUIRED if k not in arrays]
+        missing = [k for k in REQUIRED_ARRAYS if k not in arrays]
         if missing:
             raise GroundMapError(f"ground map lacks arrays {missing}")
         self.meta = meta
@@ -457,50 +392,11 @@ def _predicate(buffer_m: float) -> dict[str, Any]:
     return {"predicate": "intersects"}
 
 
-def _artifact_paths(path: str | Path) -> tuple[Path, Path]:
-    p = Path(path)
-    if p.is_dir():
-        return p / NPZ_NAME, p / META_NAME
-    if p.name.endswith(".npz"):
-        return p, p.with_name(META_NAME) if p.name == NPZ_NAME else p.with_suffix(".json")
-    raise GroundMapError(f"{p}: expected a ground-map folder or its {NPZ_NAME}")
-
-
 def load_groundmap(path: str | Path) -> GroundMap:
     """Load a ground-map artifact written by ``aeroresq gs groundmap build``.
 
-    Parameters
-    ----------
-    path : path
-        The artifact folder, or its ``groundmap.npz``.
-
-    Raises
-    ------
-    MissingDataError
-        The files are not there.
-    GroundMapError
-        They are not a ground map of this format.
+    ``path`` is the artifact folder or its ``groundmap.npz``; errors are those of
+    :func:`missions.groundmap_artifact.read_artifact`.
     """
-    npz, meta_path = _artifact_paths(path)
-    if not npz.exists():
-        raise MissingDataError(
-            f"{npz}: no ground map here; build one with "
-            "`aeroresq gs groundmap build --fire F --osm FILE --out DIR`"
-        )
-    meta: dict[str, Any] = {}
-    if meta_path.exists():
-        try:
-            meta = json.loads(meta_path.read_text("utf-8"))
-        except json.JSONDecodeError as exc:
-            raise GroundMapError(f"{meta_path}: not JSON: {exc.msg} at line {exc.lineno}") from exc
-        if meta.get("format") != FORMAT:
-            raise GroundMapError(
-                f"{meta_path}: format {meta.get('format')!r}, this version reads {FORMAT!r}; "
-                "rebuild the ground map"
-            )
-    try:
-        with np.load(npz, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise GroundMapError(f"{npz}: not a readable .npz ground map: {exc}") from exc
+    arrays, meta = read_artifact(path)
     return GroundMap(arrays, meta)

@@ -71,6 +71,12 @@ class ModalPlanner:
         for p in self.planners.values():
             p.update_fire(perimeter, buffer_m=buffer_m)
 
+    def add_safe_zone(self, zone: Any) -> tuple[int, float]:
+        """One more safe zone for both modes (the foot planner's snap is returned)."""
+        got: tuple[int, float] = self.planners["foot"].add_safe_zone(zone)
+        self.planners["car"].add_safe_zone(zone)
+        return got
+
     def __copy__(self) -> ModalPlanner:
         twin = ModalPlanner.__new__(ModalPlanner)
         twin.__dict__.update(self.__dict__)

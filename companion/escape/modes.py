@@ -19,6 +19,7 @@ last node to a refuge) is at foot speed for both modes.
 
 from __future__ import annotations
 
+import hashlib
 from typing import Any, Literal, TypeAlias
 
 import numpy as np
@@ -112,8 +113,6 @@ def request_mode(r_id: str, *, car_share: float) -> Mode:
     Deterministic: every coordinator (and a failover's new owner) draws the same mode
     for the same request without the mode having to travel with it.
     """
-    import hashlib
-
     u = int.from_bytes(hashlib.sha256(r_id.encode()).digest()[:8], "big") / 2.0**64
     return "car" if u < car_share else "foot"
 

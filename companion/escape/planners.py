@@ -181,6 +181,25 @@ class _PlannerBase:
                 self.zone_stops.append(stop)
         self.can_reach_safety = self._after_update()
 
+    def add_safe_zone(self, zone: SafeZone) -> tuple[int, float]:
+        """Take one more safe zone on the fire in force, snapped like the others.
+
+        Returns its (node, connector metres); raises InputError (nothing changed) where
+        the zone cannot be used. Lists are replaced, not changed, so a planner copied
+        before (:func:`companion.cd.reroute.clone_planner`) keeps its zones.
+        """
+        if any(z.id == zone.id for z in self.safe_zones):
+            raise InputError(f"safe zone {zone.id!r} exists")
+        stop = self._snap_zone(zone)
+        if isinstance(stop, str):
+            raise InputError(
+                f"safe zone {zone.id!r} at ({zone.lat_deg:.5f}, {zone.lon_deg:.5f}): {stop}"
+            )
+        self.safe_zones = [*self.safe_zones, zone]
+        self.zone_stops = [*self.zone_stops, stop]
+        self.can_reach_safety = self._after_update()
+        return stop.node, stop.connector_m
+
     def _after_update(self) -> np.ndarray[Any, np.dtype[np.bool_]]:
         """Rebuild per-fire state; returns which nodes can reach some safe zone."""
         # arcs come in pairs, so that is the zone nodes' connected components of the pruned graph

@@ -30,12 +30,14 @@ import numpy as np
 import shapely
 from tqdm import tqdm
 
+import groundstation.groundmap as gmapi
 from companion.escape.groundmap import GroundMap, load_groundmap
 from companion.escape.planners import FastPlanner, PaperPlanner, make_planner
 from companion.escape.route import NoEscapeRoute, OutsideGroundMap, SafeZone
 from companion.escape.safezones import load_safe_zones
 from missions.cliutil import add_fire_args, any_int, finite_float
 from missions.errors import InputError
+from missions.fires import fire_versions, resolve_perimeter, safe_zones_path
 from missions.geodesy import LocalENU, haversine_m, haversine_m_vec
 from missions.perimeter import Perimeter, as_multipolygon
 
@@ -342,9 +344,6 @@ def run(args: argparse.Namespace) -> int:
         build_s = time.perf_counter() - t0
         versions: list[Perimeter] = []
     else:
-        import groundstation.groundmap as gmapi
-        from missions.fires import fire_versions, resolve_perimeter, safe_zones_path
-
         per = resolve_perimeter(fire=args.fire, perimeter_path=args.perimeter, at=args.at)
         with tempfile.TemporaryDirectory(prefix="aeroresq-bench-") as tmp:
             t0 = time.perf_counter()

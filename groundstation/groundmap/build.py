@@ -4,7 +4,7 @@ Steps: read (``osm.read_osm_graph``) → keep the chosen network → clip to the
 fire bbox + buffer → merge into an undirected foot graph → keep its largest
 connected component → lengths along the geometry → uphill gain sampled
 along the geometry → write ``groundmap.npz`` + ``groundmap.json`` (format
-documented in ``companion.escape.groundmap``) and a GeoJSON of the graph as
+documented in ``missions.groundmap_artifact``) and a GeoJSON of the graph as
 pruned by the build's perimeter.
 
 **People walk both ways.** Evacuees are on foot, so every road is walkable in
@@ -47,14 +47,16 @@ from groundstation.groundmap.speeds import add_car_speeds, lanes_per_direction
 from groundstation.groundmap.terrain import SlopeTerrain
 from missions.errors import InputError, MissingDataError
 from missions.geodesy import EARTH_RADIUS_M, haversine_m_vec
+from missions.groundmap_artifact import (
+    FORMAT,
+    GEOJSON_NAME,
+    write_artifact_arrays,
+    write_artifact_meta,
+)
 from missions.perimeter import Perimeter
 
 log = logging.getLogger(__name__)
 
-FORMAT = "aeroresq-groundmap/1"  # read by companion.escape.groundmap (same string there)
-NPZ_NAME = "groundmap.npz"
-META_NAME = "groundmap.json"
-GEOJSON_NAME = "groundmap.geojson"
 DEFAULT_CLIP_BUFFER_M = 3000.0
 DEFAULT_SAMPLE_M = 10.0
 
@@ -393,10 +395,9 @@ def build_groundmap(
     }
     meta["build_perimeter"] = perimeter.version_id if perimeter is not None else None
     meta["prune_buffer_m"] = prune_buffer_m
-    out.mkdir(parents=True, exist_ok=True)
-    np.savez(out / NPZ_NAME, **arrays)  # type: ignore[arg-type]
+    write_artifact_arrays(out, arrays)
     meta["build_s"] = round(time.perf_counter() - t0, 3)
-    (out / META_NAME).write_text(json.dumps(meta, indent=1))
+    write_artifact_meta(out, meta)
     (out / GEOJSON_NAME).write_text(json.dumps(pruned_geojson(gm, pruned, fire=perimeter)))
     steps.update()
     steps.close()

@@ -17,9 +17,6 @@ from pathlib import Path
 
 from groundstation.groundmap.build import (
     DEFAULT_CLIP_BUFFER_M,
-    FORMAT,
-    META_NAME,
-    NPZ_NAME,
     buffered_bbox,
     build_groundmap,
     sha256_file,
@@ -28,6 +25,7 @@ from groundstation.groundmap.osm import is_raw_osm, read_osm_graph
 from groundstation.groundmap.terrain import shipped_slope
 from missions.errors import MissingDataError
 from missions.fires import DATA_DIR, fire_info, load_fire
+from missions.groundmap_artifact import FORMAT, META_NAME, NPZ_NAME
 from missions.perimeter import Perimeter
 
 OSM_DIR = Path(__file__).resolve().parents[1] / "data" / "osm"

@@ -46,6 +46,7 @@ class DemElevation:
 
     def __init__(self, path: str | Path) -> None:
         try:
+            # deferred: rasterio is optional (the dem extra)
             import rasterio
         except ImportError as exc:  # pragma: no cover - rasterio is a declared dependency
             raise MissingDataError(
@@ -66,6 +67,7 @@ class DemElevation:
         self.name = f"dem:{p.name}"
 
     def heights_m(self, lat_deg: FloatArray, lon_deg: FloatArray) -> FloatArray:
+        # deferred: rasterio is optional (the dem extra); loads pyproj only when needed
         import rasterio.windows
         from pyproj import Transformer
 

@@ -161,6 +161,7 @@ def overpass_json_to_xml(data: dict[str, Any], out: Path) -> None:
 def pbf_to_xml(pbf: Path, out: Path) -> None:
     """Copy an ``.osm.pbf`` to OSM XML with pyosmium (osmnx reads XML only)."""
     try:
+        # deferred: osmium is optional (the pbf extra)
         import osmium
     except ImportError:
         raise OSMReadError(
@@ -182,6 +183,7 @@ def pbf_to_xml(pbf: Path, out: Path) -> None:
 
 
 def _from_xml(path: Path) -> nx.MultiDiGraph:
+    # deferred: loads PIL, geopandas, matplotlib, ... only when needed
     import osmnx as ox
 
     try:
@@ -205,6 +207,7 @@ def read_osm_graph(path: str | Path) -> nx.MultiDiGraph:
     OSMReadError
         The file cannot be read, or holds no road network.
     """
+    # deferred: loads PIL, geopandas, matplotlib, ... only when needed
     import osmnx as ox
 
     p = Path(path)
@@ -304,6 +307,7 @@ def download_request(bbox_wsen: tuple[float, float, float, float], network: str)
 
 def download_graph(bbox_wsen: tuple[float, float, float, float], network: str) -> nx.MultiDiGraph:
     """Fetch a road graph from Overpass (the only network access in AeroResQ, behind --download)."""
+    # deferred: loads PIL, geopandas, matplotlib, ... only when needed
     import osmnx as ox
 
     req = download_request(bbox_wsen, network)

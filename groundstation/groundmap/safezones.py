@@ -127,6 +127,7 @@ def amenity_candidates(
     min_parking_m2: float = 2000.0,
 ) -> list[dict[str, Any]]:
     """Amenities of an OSM XML file outside the fire + margin, as candidate dicts."""
+    # deferred: loads PIL, geopandas, matplotlib, ... only when needed
     import osmnx as ox
 
     p = Path(osm_path)

@@ -25,6 +25,7 @@ def add_car_speeds(G: nx.MultiDiGraph) -> nx.MultiDiGraph:
     if G.number_of_edges() == 0:
         return G
     try:
+        # deferred: loads PIL, geopandas, matplotlib, ... only when needed
         import osmnx as ox
 
         ox.routing.add_edge_speeds(G)

@@ -26,6 +26,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from missions.errors import InputError, MissingDataError
+from missions.geodesy import haversine_m_vec
 
 FloatArray = NDArray[np.float64]
 TERRAIN_DIR = Path(__file__).resolve().parents[1] / "data" / "terrain"
@@ -81,6 +82,7 @@ class SlopeTerrain:
 
     def tan_slope(self, lat_deg: FloatArray, lon_deg: FloatArray) -> FloatArray:
         """tan(slope) at each point, bilinear between cell centres."""
+        # deferred: loads pyproj only when needed
         from pyproj import Transformer
 
         tr = Transformer.from_crs("EPSG:4326", self.crs, always_xy=True)
@@ -110,8 +112,6 @@ class SlopeTerrain:
 
     def climb_m(self, s_lat: FloatArray, s_lon: FloatArray, s_off: NDArray[np.int64]) -> FloatArray:
         """Per edge, ∫ tan(slope) ds over its sampled points (trapezoid between samples)."""
-        from missions.geodesy import haversine_m_vec
-
         t = self.tan_slope(s_lat, s_lon)
         ds = haversine_m_vec(s_lat[:-1], s_lon[:-1], s_lat[1:], s_lon[1:])
         piece = 0.5 * (t[:-1] + t[1:]) * ds
@@ -132,6 +132,7 @@ def clip_geotiff_to_npz(
     src: str | Path, out: str | Path, *, bbox_wsen: tuple[float, float, float, float]
 ) -> Path:
     """Cut a slope GeoTIFF to a lon/lat box and write the shipped ``.npz`` (needs rasterio)."""
+    # deferred: rasterio is optional (the dem extra); loads pyproj only when needed
     import rasterio
     import rasterio.windows
     from pyproj import Transformer

@@ -12,17 +12,10 @@ The public entry points:
 
 from __future__ import annotations
 
-from groundstation.planning.planner import (
-    FLEETS,
-    CoordinatorDronePlan,
-    FleetPlan,
-    ServiceDronePlan,
-    default_base_station,
-    fleet_counts,
-    hover_points,
-    minimum_feasible_sd,
-    plan_fleet,
-)
+from groundstation.planning.fleet_plan import CoordinatorDronePlan, FleetPlan, ServiceDronePlan
+from groundstation.planning.partitioning import minimum_feasible_sd
+from groundstation.planning.planner import FLEETS, fleet_counts, plan_fleet
+from groundstation.planning.siting import default_base_station, hover_points
 from missions.partition import InsufficientFleet
 
 __all__ = [

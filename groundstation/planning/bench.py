@@ -119,6 +119,7 @@ def run(args: argparse.Namespace) -> int:
         args.repeat,
     )
     if args.map:
+        # deferred: loads PIL, matplotlib only when needed
         from groundstation.planning.mapplot import plot_plan, plot_replan
 
         lost_ids, surv = last

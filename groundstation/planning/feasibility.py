@@ -29,14 +29,10 @@ from dataclasses import dataclass
 
 from tqdm import tqdm
 
-from groundstation.planning.planner import (
-    DEFAULT_SD_ALT_M,
-    DEFAULT_SPEED_MPS,
-    FLEETS,
-    assess_partition,
-    default_base_station,
-    minimum_feasible_sd,
-)
+from groundstation.planning.fleet_plan import DEFAULT_SD_ALT_M, DEFAULT_SPEED_MPS
+from groundstation.planning.partitioning import assess_partition, minimum_feasible_sd
+from groundstation.planning.planner import FLEETS
+from groundstation.planning.siting import default_base_station
 from missions.densify import outline_waypoints, survey_outline
 from missions.energy import Airframe
 from missions.fires import load_fire

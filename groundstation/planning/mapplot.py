@@ -14,7 +14,7 @@ import matplotlib.pyplot as plt
 import numpy as np
 from shapely.geometry import MultiPolygon
 
-from groundstation.planning.planner import FleetPlan
+from groundstation.planning.fleet_plan import FleetPlan
 
 
 def plot_plan(

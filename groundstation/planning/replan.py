@@ -14,7 +14,7 @@
   the Hungarian algorithm minimising the sum of squared moves.
 
 :func:`unsurveyed_from_plan` and :func:`repartition_missions` connect these
-to a :class:`~groundstation.planning.planner.FleetPlan` and to mission items.
+to a :class:`~groundstation.planning.fleet_plan.FleetPlan` and to mission items.
 """
 
 from __future__ import annotations
@@ -25,13 +25,8 @@ import numpy as np
 from numpy.typing import NDArray
 from shapely.geometry.base import BaseGeometry
 
-from groundstation.planning.planner import (
-    DEFAULT_CD_ALT_M,
-    DEFAULT_SPEED_MPS,
-    FleetPlan,
-    fire_geometry,
-    hover_points,
-)
+from groundstation.planning.fleet_plan import DEFAULT_CD_ALT_M, DEFAULT_SPEED_MPS, FleetPlan
+from groundstation.planning.siting import fire_geometry, hover_points
 from missions.densify import DEFAULT_SPACING_M
 from missions.energy import Airframe
 from missions.errors import InputError
