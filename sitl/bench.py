@@ -20,6 +20,7 @@ BENCH_MODULES = [
     "sitl.scale.store_cli",  # bench store (companion.store.bench)
     "sitl.scale.cli",  # bench scale (48 -> 480 drones)
     "groundstation.livemap.bench",  # bench livemap (page smoothness, 500 drones, 10k evacuees)
+    "sitl.arducopter.bench",  # bench arducopter (real SITL: CPU per instance, speedup reached)
 ]
 
 

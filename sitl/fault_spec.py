@@ -1,17 +1,25 @@
-"""Fault specifications shared by the SITL vehicles and the fleet emulation.
+"""The one fault grammar: the SITL vehicles, the fleet emulation and ``bench faults`` parse it.
 
 A fault is written as ``KIND:TARGET@AT[+DURATION][=VALUE]``:
 
-- ``kill:cd0@240``: coordinator drone 0 dies at t = 240 s and never returns;
+- ``kill:cd0@240``: coordinator drone 0 dies at t = 240 s and never returns (``kill -9``
+  of its companion process and its vehicle);
 - ``battery:sd3@120``: service drone 3's battery fails at 120 s;
 - ``link:sd1@300+60``: sd1's radio link is down from 300 s for 60 s;
 - ``loss:sd2@0=20``: 20 % packet loss on sd2 from the start;
 - ``latency:cd1@50+30=250``: 250 ms extra one-way latency on cd1 for 30 s;
-- ``gps:sd0@90+20``: sd0 loses GPS for 20 s.
+- ``gps:sd0@90+20``: sd0 loses GPS for 20 s;
+- ``drain:sd5@300=30``: sd5's pack is down to 30 % at 300 s (a cold or aged pack: the
+  drone flies on, and the battery watch must hand it off before its reserve);
+- ``cut:cd3@240+120``: cd3 is cut off the network for 120 s (no ``+DUR``: for good);
+  nothing it sends or is sent arrives, no socket is closed, its MAVLink radio is down too;
+- ``datanode:1@300``: ``kill -9`` of the store's IoTDB DataNode with index 1.
 
-Times are seconds of the emulation's clock (simulated time). ``TARGET`` is a
-name the emulation resolves (``cd0``, ``sd3``, or a plain vehicle index such as
-``2``); the SITL itself only sees vehicle indices.
+Times are seconds of the injected clock (simulated time). ``TARGET`` is a name the
+injector resolves when the fault fires (``cd0``, ``sd3``, ``bs``, the aliases ``client`` and
+``server``, or a plain vehicle index such as ``2``); the SITL itself only sees vehicle
+indices. Several specs combine: repeat ``--fault`` or separate them with commas. The one
+scheduler is :mod:`sitl.fault_schedule`.
 
 >>> f = FaultSpec.parse("link:sd1@300+60")
 >>> f.kind, f.target, f.at_s, f.duration_s
@@ -24,6 +32,7 @@ from __future__ import annotations
 
 import enum
 import re
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -43,12 +52,31 @@ class FaultKind(enum.StrEnum):
     LINK = "link"  # the radio link is down: nothing sent, input ignored
     LOSS = "loss"  # packet loss in percent (VALUE), both directions
     LATENCY = "latency"  # extra one-way latency in ms (VALUE), both directions
+    DRAIN = "drain"  # the charge drops to VALUE percent; no failure, the drone flies on
+    CUT = "cut"  # the drone is cut off the network (and its radio): silence, no closed socket
+    DATANODE = "datanode"  # kill -9 of an IoTDB DataNode of the replicated store (TARGET: index)
+
+
+# Kinds a SITL vehicle injects itself; ``cut`` reaches it as ``link``; ``datanode`` never does.
+VEHICLE_KINDS = frozenset(
+    {
+        FaultKind.KILL,
+        FaultKind.BATTERY,
+        FaultKind.GPS,
+        FaultKind.LINK,
+        FaultKind.LOSS,
+        FaultKind.LATENCY,
+        FaultKind.DRAIN,
+    }
+)
+PERMANENT = frozenset({FaultKind.KILL, FaultKind.BATTERY, FaultKind.DRAIN, FaultKind.DATANODE})
 
 
 # Which kinds need a VALUE, what it means, and its accepted range.
 VALUE_KINDS: dict[FaultKind, tuple[str, float, float]] = {
     FaultKind.LOSS: ("pct", 0.0, 100.0),
     FaultKind.LATENCY: ("ms", 0.0, 60_000.0),
+    FaultKind.DRAIN: ("remaining_pct", 0.0, 100.0),
 }
 
 _SPEC_RE = re.compile(
@@ -94,8 +122,15 @@ class FaultSpec:
             raise FaultError(f"fault time must be >= 0 s, got {self.at_s}")
         if self.duration_s is not None and self.duration_s <= 0:
             raise FaultError(f"fault duration must be > 0 s, got {self.duration_s}")
-        if self.kind is FaultKind.KILL and self.duration_s is not None:
-            raise FaultError("a kill is permanent: drop the +DURATION")
+        if self.kind in PERMANENT and self.duration_s is not None:
+            raise FaultError(
+                f"a {self.kind.value} fault is permanent: drop the +DURATION in "
+                f"'{self.kind.value}:{self.target}@{self.at_s:g}+{self.duration_s:g}'"
+            )
+        if self.kind is FaultKind.DATANODE and not self.target.isdigit():
+            raise FaultError(
+                f"datanode needs a node index, e.g. 'datanode:1@300', got target {self.target!r}"
+            )
         if self.kind in VALUE_KINDS:
             name, lo, hi = VALUE_KINDS[self.kind]
             if name not in self.params:
@@ -110,6 +145,20 @@ class FaultSpec:
     @property
     def end_s(self) -> float | None:
         return None if self.duration_s is None else self.at_s + self.duration_s
+
+    def for_vehicle(self, drone_id: str) -> FaultSpec | None:
+        """The fault to inject on ``drone_id``'s vehicle (a cut is its radio link; a DataNode
+        has none)."""
+        if self.kind is FaultKind.DATANODE:
+            return None
+        kind = FaultKind.LINK if self.kind is FaultKind.CUT else self.kind
+        return FaultSpec(
+            kind=kind,
+            target=drone_id,
+            at_s=self.at_s,
+            duration_s=self.duration_s,
+            params=dict(self.params),
+        )
 
     @property
     def vehicle_index(self) -> int:
@@ -157,9 +206,10 @@ def parse_kind(text: str) -> FaultKind:
         raise FaultError(f"unknown fault kind {text!r}; expected one of {words}") from None
 
 
-def parse_faults(texts: list[str] | str) -> list[FaultSpec]:
-    """Parse several specs (a list, or one comma/space separated string), sorted by time."""
-    items = texts.replace(",", " ").split() if isinstance(texts, str) else list(texts)
+def parse_faults(texts: Iterable[str] | str) -> list[FaultSpec]:
+    """Parse several specs (a list of comma/space separated strings, or one), sorted by time."""
+    chunks = [texts] if isinstance(texts, str) else list(texts)
+    items = [t for c in chunks for t in c.replace(",", " ").split()]
     return sorted((FaultSpec.parse(t) for t in items), key=lambda f: f.at_s)
 
 

@@ -6,12 +6,13 @@ import argparse
 from typing import Any
 
 from missions.cliutil import add_fire_args, any_int, finite_float, number
+from missions.geodesy import parse_latlon
 
 
 def _run(args: argparse.Namespace) -> int:
+    # deferred: loads cryptography, grpc, scipy, ... only when needed
     from companion.cd.runtime import CdConfig, CoordinatorProcess
     from missions.fires import resolve_perimeter, safe_zones_path
-    from missions.geodesy import parse_latlon
 
     perimeter = resolve_perimeter(fire=args.fire, perimeter_path=args.perimeter, at=args.at)
     zones = args.safe_zones or str(safe_zones_path(args.fire))

@@ -30,7 +30,7 @@ from companion.cd.dedup import Deduplicator
 from companion.cd.walk import WALK_INTERVAL_S, EvacueePositionSource, GuidedWalk
 from companion.cd.writer import GroupWriter
 from companion.escape.modal import route_for
-from companion.escape.modes import DEFAULT_CAR_TRIP_MPS
+from companion.escape.modes import DEFAULT_CAR_TRIP_MPS, check_mode
 from companion.escape.route import EscapePlanner, NoEscapeRoute, OutsideGroundMap, SafeZone
 from companion.store.base import (
     ProgressUpdate,
@@ -296,11 +296,13 @@ class Coordinator:
         stamps: dict[str, float] | None = None,
         proposed_r_id: str = "",
         attempt: int = 0,
+        travel_mode: str = "",
     ) -> SubmitResult:
         """Create a PENDING request for a detection (or return the one it duplicates).
 
         ``proposed_r_id`` (the SD outbox's UUID) becomes the rID; on a resend (``attempt > 1``)
         the store is asked first, since another receiver may have stored it without answering.
+        ``travel_mode`` ("foot" | "car", the SD's) is stored with it; empty: drawn from the rID.
         """
         st = dict(stamps or {})
         stamp(st, "received")
@@ -348,6 +350,7 @@ class Coordinator:
             status=RequestStatus.PENDING,
             lambda_s=[(z.lat_deg, z.lon_deg) for z in self.safe_zones],
             stamps=st,
+            travel_mode=check_mode(travel_mode) if travel_mode else self.mode_of(r_id),
         )
         with self._lock:
             self._inflight[r_id] = req
@@ -363,7 +366,7 @@ class Coordinator:
         """Plan ``req``'s escape route: ACTIVE on success, None (and the base station told) if none."""
         stamp(req.stamps, "route_start")
         try:
-            mode = self.mode_of(req.r_id)
+            mode = self.mode_for(req)
             route = route_for(self.planner, req.lambda_d[0], req.lambda_d[1], mode=mode)
         except (NoEscapeRoute, OutsideGroundMap) as exc:
             tried = list(getattr(exc, "tried_zones", []))
@@ -419,7 +422,12 @@ class Coordinator:
             v = self._trip_mps.get(req.r_id)
         if v is not None:
             return v
-        return DEFAULT_CAR_TRIP_MPS if self.mode_of(req.r_id) == "car" else None
+        return DEFAULT_CAR_TRIP_MPS if self.mode_for(req) == "car" else None
+
+    def mode_for(self, req: Request) -> str:
+        """The request's travel mode: as stored, else (a row from before modes were stored)
+        drawn from its rID."""
+        return req.travel_mode or self.mode_of(req.r_id)
 
     def _route_loop(self) -> None:
         while True:
@@ -492,6 +500,7 @@ class Coordinator:
                 t_e_s=req.t_e_s,
                 latency_ms=latencies_ms(req.stamps),
                 n_waypoints=len(req.lambda_esc),
+                travel_mode=req.travel_mode,
             )
             if self.on_stored is not None:
                 self.on_stored(req)

@@ -16,6 +16,9 @@ from __future__ import annotations
 import argparse
 import collections
 import json
+import signal
+import subprocess
+import sys
 import tempfile
 import threading
 import time
@@ -24,10 +27,19 @@ from typing import Any
 
 import grpc
 
+from companion.store.sqlite import SQLiteRequestStore
 from missions.cliutil import number, positive_int
+from missions.clock import SystemClock
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
-from missions.proto.rpc import bind, make_channel, make_server, pushback_s, retry_after_s
+from missions.proto.rpc import (
+    bind,
+    make_channel,
+    make_server,
+    pushback_s,
+    retry_after_s,
+    write_atomic_text,
+)
 
 
 def _msg(i: int, *, lane: int) -> pb.SubmitRequestRequest:
@@ -49,13 +61,9 @@ def _msg(i: int, *, lane: int) -> pb.SubmitRequestRequest:
 
 def serve(*, port_file: str, store_path: str, workers: int) -> None:
     """The coordinator under test: serve until killed, after writing the bound port."""
-    import signal
-
+    # deferred: loads scipy, shapely only when needed
     from companion.cd.coordinator import Coordinator
     from companion.cd.service import CoordinatorService
-    from companion.store.sqlite import SQLiteRequestStore
-    from missions.clock import SystemClock
-    from missions.proto.rpc import write_atomic_text
 
     store = SQLiteRequestStore(store_path)
     cd = Coordinator(c_id="cd0", planner=None, store=store, clock=SystemClock())  # type: ignore[arg-type]
@@ -75,11 +83,6 @@ def run_intake_bench(
     *, burst: int, clients: int, duration_s: float, timeout_s: float, workers: int
 ) -> dict[str, Any]:
     """Run both phases against a fresh coordinator process; returns the numbers."""
-    import subprocess
-    import sys
-
-    from companion.store.sqlite import SQLiteRequestStore
-
     with tempfile.TemporaryDirectory() as tmp:
         port_file, store_path = Path(tmp) / "port", Path(tmp) / "cd0.sqlite"
         proc = subprocess.Popen(

@@ -366,7 +366,7 @@ class Rerouter:
         pos = remaining_route(req)[0]
         now = self.cd.clock.wall()
         try:
-            route, planned_on = self._plan(pos, self.cd.mode_of(req.r_id))
+            route, planned_on = self._plan(pos, self.cd.mode_for(req))
         except (NoEscapeRoute, OutsideGroundMap) as exc:
             if cause == "forecast":
                 res.kept_threatened += 1  # still clear now; nothing better exists
@@ -376,6 +376,22 @@ class Rerouter:
         if cause == "forecast" and planned_on == "current" and self._same_path(route, req):
             res.kept_threatened += 1
             return
+        self.apply_route(
+            req, route, pos=pos, cause=cause, planned_on=planned_on, t_fleet_s=now, res=res
+        )
+
+    def apply_route(
+        self,
+        req: Request,
+        route: Route,
+        *,
+        pos: LatLon,
+        cause: str,
+        planned_on: str,
+        t_fleet_s: float,
+        res: VersionResult,
+    ) -> bool:
+        """Store ``req`` rerouted from ``pos`` onto ``route`` and log it; False if refused."""
         new = req.copy(
             lambda_esc=list(route.waypoints),
             len_m=float(route.length_m),
@@ -386,7 +402,7 @@ class Rerouter:
             status=RequestStatus.ACTIVE,
         )
         if not self._put(new, res):
-            return
+            return False
         self.cd.note_route_speed(req.r_id, route)
         res.rerouted += 1
         self._event(
@@ -397,7 +413,7 @@ class Rerouter:
                 cause=cause,
                 version_id=res.version_id,
                 position=pos,
-                t_fleet_s=now,
+                t_fleet_s=t_fleet_s,
                 len_m=new.len_m,
                 safe_zone_id=new.safe_zone_id,
                 planned_on=planned_on,
@@ -405,6 +421,7 @@ class Rerouter:
                 exit_m=float(route.exit_length_m),
             ),
         )
+        return True
 
     @staticmethod
     def _same_path(route: Route, req: Request) -> bool:

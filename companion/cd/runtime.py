@@ -19,15 +19,25 @@ from typing import Any
 
 from companion.cd.coordinator import Coordinator, EventLog
 from companion.cd.dedup import DEDUP_RADIUS_M, DEDUP_WINDOW_S, Deduplicator
+from companion.cd.reroute import Rerouter
 from companion.cd.service import CoordinatorService, GrpcBaseStation
 from companion.cd.walk import WALK_INTERVAL_S, GuidedWalk
+from companion.cd.zones import zone_handler
+from companion.escape import load_groundmap, load_safe_zones, make_planner
+from companion.escape.congestion import TrafficLoad
+from companion.escape.modal import ModalPlanner
 from companion.escape.modes import request_mode
 from companion.escape.route import EscapePlanner, SafeZone
+from companion.fleet.election import Role
+from companion.fleet.heartbeat import HeartbeatConfig
+from companion.fleet.runtime import FleetMember
 from companion.store.base import RequestStore
 from companion.store.buffered import BufferedStore
 from missions.clock import Clock, SystemClock
 from missions.errors import MissingDataError
 from missions.perimeter import Perimeter
+from missions.plan_items import cd_mission_items
+from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import FleetTLS, bind, make_server, write_atomic_text
 
@@ -70,6 +80,7 @@ class CdConfig:
 def open_request_store(uri: str) -> RequestStore:
     """``companion.store.open_store`` (the backends), with a clear error where it is missing."""
     try:
+        # deferred: the backends pull in the IoTDB client; a broken install gets the error below
         from companion.store import open_store
     except ImportError as exc:
         raise MissingDataError(
@@ -82,8 +93,6 @@ def open_request_store(uri: str) -> RequestStore:
 
 
 def build_planner(cfg: CdConfig) -> tuple[Any, list[SafeZone]]:
-    from companion.escape import load_groundmap, load_safe_zones, make_planner
-
     gm = load_groundmap(cfg.groundmap_path)
     zones = load_safe_zones(cfg.safe_zones_path)
     planner = make_planner(
@@ -91,8 +100,6 @@ def build_planner(cfg: CdConfig) -> tuple[Any, list[SafeZone]]:
     )
     if cfg.car_share <= 0:
         return planner, zones
-    from companion.escape.congestion import TrafficLoad
-    from companion.escape.modal import ModalPlanner
 
     traffic = TrafficLoad(gm)
     car = make_planner(
@@ -157,10 +164,12 @@ class CoordinatorProcess:
             mode_of=lambda r_id: request_mode(r_id, car_share=cfg.car_share),
         )
         # New fire versions (UpdatePerimeter) rebuild the planner and reroute ACTIVE requests.
-        from companion.cd.reroute import Rerouter
-
         self.rerouter = Rerouter(self.cd)
-        self.service = CoordinatorService(self.cd, on_perimeter=self.rerouter.on_update_perimeter)
+        self.service = CoordinatorService(
+            self.cd,
+            on_perimeter=self.rerouter.on_update_perimeter,
+            on_add_zone=zone_handler(self.rerouter),
+        )
         # SubmitRequest handlers block on the store's write-ahead; with 8 workers a slow store
         # left none for Heartbeat, and peers declared a live CD lost. Idle threads cost nothing.
         self.server = make_server(max_workers=32)
@@ -168,6 +177,7 @@ class CoordinatorProcess:
         self.port = bind(self.server, cfg.listen, tls=self.tls)
         self._stop = threading.Event()
         self.member: Any = None  # companion.fleet.runtime.FleetMember once joined
+        self.flight: Any = None  # its own autopilot link, once flying (live health reads it)
         self.on_tick: Callable[[], None] | None = None  # called once per main-loop turn
 
     def status(self) -> dict[str, Any]:
@@ -245,14 +255,15 @@ class CoordinatorProcess:
 
     def _fly_to_hover(self) -> Any:
         """Take off and loiter at the hover point (§4.2) through the CD's own MAVLink vehicle."""
+        # deferred: loads pymavlink only when needed
         from companion.mavlink.flight import MavlinkFlight, scaled_link
-        from missions.plan_items import cd_mission_items
 
         assert self.cfg.mavlink_url and self.cfg.hover_latlon
         link = scaled_link(speedup=self.cfg.speedup, stream_rate_hz=0.2, tick_s=0.1)
         opts = self.cfg.extra.get("link_options")
         flight: Any
         if opts is not None:  # a drone file (companion.deploy): its identity, signing, UART
+            # deferred: loads pymavlink only when needed
             from companion.deploy.links import open_flight
 
             flight = open_flight(self.cfg.mavlink_url, opts, clock=self.clock, link=link)
@@ -272,8 +283,6 @@ class CoordinatorProcess:
     def _follow_hover_plan(self, flight: Any, known: tuple[str, ...]) -> tuple[str, ...]:
         """When the fleet shrinks (a CD lost), ask the base station for the survivors' hover
         points (§4.2) and fly to this CD's new one (GUIDED reposition over its own MAVLink)."""
-        from missions.proto import aeroresq_pb2 as pb
-
         members = tuple(self.member.node.members)
         if not known or members == known or self.cfg.c_id not in members:
             return members
@@ -305,9 +314,6 @@ class CoordinatorProcess:
 
     def _join_fleet(self) -> None:
         """Heartbeats, election and recovery (companion.fleet) once the launcher names the peers."""
-        from companion.fleet.heartbeat import HeartbeatConfig
-        from companion.fleet.runtime import FleetMember
-
         assert self.cfg.fleet_file
         path = Path(self.cfg.fleet_file)
         while not path.exists():
@@ -327,7 +333,6 @@ class CoordinatorProcess:
             witness=(w["id"], w["target"]) if (w := fleet.get("witness")) else None,
         )
         member.attach(self.service)
-        from companion.fleet.election import Role
 
         self.cd.refuse_reason = lambda: (
             "the fleet declared it lost" if member.node.role is Role.EVICTED else None
@@ -342,6 +347,7 @@ class CoordinatorProcess:
 
     def run(self) -> int:
         flight = self._fly_to_hover() if self.cfg.mavlink_url and self.cfg.hover_latlon else None
+        self.flight = flight
         joiner = None
         if self.cfg.fleet_file:
             joiner = threading.Thread(

@@ -15,6 +15,7 @@ from collections.abc import Callable, Sequence
 import grpc
 
 from companion.cd.coordinator import Coordinator, CoordinatorError
+from companion.escape.modes import MODES
 from companion.store.base import LatLon, Request, RequestStatus
 from missions.errors import InputError
 from missions.proto import aeroresq_pb2 as pb
@@ -24,6 +25,7 @@ from missions.proto.rpc import (
     abort_invalid,
     abort_status,
     make_channel,
+    merged_loads,
     require_all,
     require_latlon,
     require_text,
@@ -84,6 +86,7 @@ def request_to_pb(req: Request) -> pb.RequestRecord:
         epoch=req.epoch,
         reroutes=req.reroutes,
         stamps=stamps_to_pb(req.stamps),
+        travel_mode=req.travel_mode or "",
     )
     if req.lambda_f is not None:
         rec.lambda_f.CopyFrom(pb.LatLon(lat_deg=req.lambda_f[0], lon_deg=req.lambda_f[1]))
@@ -110,6 +113,7 @@ def request_from_pb(rec: pb.RequestRecord) -> Request:
         epoch=rec.epoch,
         reroutes=rec.reroutes,
         stamps=stamps_from_pb(rec.stamps),
+        travel_mode=rec.travel_mode or None,
     )
 
 
@@ -122,10 +126,12 @@ class CoordinatorService(pbg.CoordinatorServicer):
         *,
         on_heartbeat: HeartbeatHook | None = None,
         on_perimeter: PerimeterHook | None = None,
+        on_add_zone: Callable[[pb.AddSafeZoneRequest], str] | None = None,
     ) -> None:
         self.cd = coordinator
         self.on_heartbeat = on_heartbeat
         self.on_perimeter = on_perimeter
+        self.on_add_zone = on_add_zone  # the live map's new safe zones (companion.cd.zones)
         self.last_loads: dict[str, pb.CdLoad] = {}  # the heartbeat client's latest load list
 
     def _own_load(self) -> pb.CdLoad:
@@ -150,6 +156,10 @@ class CoordinatorService(pbg.CoordinatorServicer):
         )
         if not 0.0 <= request.conf <= 1.0:
             abort_invalid(context, "conf", f"{request.conf} is not a confidence in [0, 1]")
+        if request.travel_mode not in ("", *MODES):
+            abort_invalid(
+                context, "travel_mode", f"{request.travel_mode!r} is not foot, car or empty"
+            )
         stamps = stamps_from_pb(request.stamps)
         try:
             res = self.cd.submit(
@@ -161,6 +171,7 @@ class CoordinatorService(pbg.CoordinatorServicer):
                 stamps=stamps,
                 proposed_r_id=request.proposed_r_id,
                 attempt=request.attempt,
+                travel_mode=request.travel_mode,
             )
         except CoordinatorError as exc:
             abort_status(context, grpc.StatusCode.UNAVAILABLE, str(exc))
@@ -181,7 +192,7 @@ class CoordinatorService(pbg.CoordinatorServicer):
                 abort_invalid(context, f"loads[{i}].c_id", "must not be empty")
             if load.load_m < 0:
                 abort_invalid(context, f"loads[{i}].load_m", f"{load.load_m} is negative")
-        self.last_loads = {load.c_id: load for load in request.loads}
+        self.last_loads = merged_loads(self.last_loads, request.loads)
         reply = self.on_heartbeat(request) if self.on_heartbeat is not None else None  # type: ignore[assignment]
         if reply is None:
             reply = pb.HeartbeatReply(
@@ -270,6 +281,25 @@ class CoordinatorService(pbg.CoordinatorServicer):
             detail = self.on_perimeter(request)
         except InputError as exc:  # unreadable GeoJSON or geometry: nothing changed
             abort_invalid(context, "geojson", str(exc))
+        return pb.Ack(ok=True, detail=detail)
+
+    def AddSafeZone(self, request: pb.AddSafeZoneRequest, context: grpc.ServicerContext) -> pb.Ack:
+        require_text(context, "zone_id", request.zone_id)
+        require_latlon(
+            context,
+            "location",
+            request.location.lat_deg,
+            request.location.lon_deg,
+            present=request.HasField("location"),
+        )
+        if self.on_add_zone is None:
+            abort_status(
+                context, grpc.StatusCode.UNIMPLEMENTED, "this coordinator takes no new safe zones"
+            )
+        try:
+            detail = self.on_add_zone(request)
+        except InputError as exc:  # it exists, or cannot be snapped: nothing changed
+            abort_invalid(context, "location" if "exists" not in str(exc) else "zone_id", str(exc))
         return pb.Ack(ok=True, detail=detail)
 
 

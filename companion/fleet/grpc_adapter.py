@@ -30,6 +30,7 @@ from companion.fleet.heartbeat import (
     SdBeat,
     SdBeatReply,
 )
+from companion.fleet.hierarchy import MAX_GROUP_SIZE, MIN_GROUP_SIZE
 from companion.fleet.loadlist import LoadListThinner
 from companion.fleet.membership import CoordinatorNode, SdMonitor, assign_sds
 from companion.fleet.recovery import RecoveryService
@@ -41,6 +42,7 @@ from missions.proto.rpc import (
     abort_invalid,
     abort_status,
     make_channel,
+    merged_loads,
     require_text,
 )
 
@@ -53,8 +55,14 @@ def beat_to_pb(beat: Beat, *, seq: int = 0) -> pb.HeartbeatRequest:
         client_id=beat.sender_id,
         term=beat.term,
         evicted=list(beat.evicted),
+        group_size=beat.group_size,
         loads=[
-            pb.CdLoad(c_id=m, load_m=float(beat.loads_m.get(m, 0.0)), t_wall_s=beat.t_wall_s)
+            pb.CdLoad(
+                c_id=m,
+                load_m=float(beat.loads_m.get(m, 0.0)),
+                t_wall_s=beat.t_wall_s,
+                omitted=m not in beat.loads_m,
+            )
             for m in beat.members
         ],
     )
@@ -65,9 +73,10 @@ def beat_from_pb(req: pb.HeartbeatRequest) -> Beat:
         sender_id=req.sender_id,
         term=int(req.term),
         members=tuple(ld.c_id for ld in req.loads),
-        loads_m={ld.c_id: ld.load_m for ld in req.loads},
+        loads_m={ld.c_id: ld.load_m for ld in req.loads if not ld.omitted},
         t_wall_s=req.t_wall_s,
         evicted=tuple(req.evicted),
+        group_size=int(req.group_size),
     )
 
 
@@ -84,6 +93,9 @@ def reply_to_pb(
         accepted=reply.accepted,
         reason=reply.reason,
         sender_evicted=reply.evicted,
+        relayed=[
+            reply_to_pb(r, seq=seq, t_wall_s=t_wall_s, client_id=client_id) for r in reply.relayed
+        ],
     )
 
 
@@ -95,6 +107,8 @@ def reply_from_pb(msg: pb.HeartbeatReply) -> BeatReply:
         load_m=msg.load.load_m,
         evicted=msg.sender_evicted,
         reason=msg.reason,
+        # One level only: a member's answer never carries relayed ones of its own.
+        relayed=tuple(replace(reply_from_pb(r), relayed=()) for r in msg.relayed),
     )
 
 
@@ -136,6 +150,14 @@ def heartbeat_handler(
                 abort_invalid(context, f"loads[{i}].load_m", f"{load.load_m} is not a load >= 0")
         if request.term < 1:
             abort_invalid(context, "term", f"{request.term} is not an election term (>= 1)")
+        if request.group_size and not (
+            MIN_GROUP_SIZE <= request.group_size <= min(MAX_GROUP_SIZE, len(request.loads))
+        ):
+            abort_invalid(
+                context,
+                "group_size",
+                f"{request.group_size} is not in [{MIN_GROUP_SIZE}, the view's size]",
+            )
         refused = beat_refusal(node, request)
         if refused is not None:
             abort_status(context, grpc.StatusCode.PERMISSION_DENIED, refused)
@@ -170,7 +192,8 @@ def fleet_coordinator_service(service: Any, node: CoordinatorNode) -> Any:
 
     def heartbeat(request: pb.HeartbeatRequest, context: grpc.ServicerContext) -> pb.HeartbeatReply:
         reply = handle(request, context)
-        service.last_loads = {ld.c_id: ld for ld in request.loads}
+        if request.loads:  # a group leader's forwarded beat carries none: keep the last list
+            service.last_loads = merged_loads(service.last_loads, request.loads)
         if hook is not None:
             hook(request)
         return reply

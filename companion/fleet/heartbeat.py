@@ -99,7 +99,8 @@ class Beat:
 
     ``term`` is the fencing epoch of the election; ``members`` is the client's
     committed view of the live CDs; ``loads_m`` is the load list (sum of ACTIVE route
-    lengths per CD, metres).
+    lengths per CD, metres). A beat with empty ``members`` leaves the receiver's view as it
+    is (a group leader sends the view only when it changed, :mod:`companion.fleet.hierarchy`).
     """
 
     sender_id: str
@@ -108,11 +109,15 @@ class Beat:
     loads_m: Mapping[str, float]
     t_wall_s: float
     evicted: tuple[str, ...] = ()
+    group_size: int = 0  # > 0: hierarchical; a group leader forwards it (fleet.hierarchy)
 
 
 @dataclass(frozen=True)
 class BeatReply:
-    """A CD server's answer: its own load and whether it accepts the sender as client."""
+    """A CD server's answer: its own load and whether it accepts the sender as client.
+
+    ``relayed`` holds a group leader's members' own answers to the beat it forwarded.
+    """
 
     sender_id: str
     term: int
@@ -120,6 +125,7 @@ class BeatReply:
     load_m: float
     evicted: bool = False
     reason: str = ""
+    relayed: tuple[BeatReply, ...] = ()
 
 
 @dataclass(frozen=True)

@@ -99,7 +99,8 @@ class LocalFleet:
 
     Each :meth:`step` advances the clock by one interval (when it is a
     ``VirtualClock``) and ticks every node that is not killed, in id order.
-    ``witness`` adds the base station's node (:mod:`companion.fleet.witness`).
+    ``witness`` adds the base station's node (:mod:`companion.fleet.witness`);
+    ``group_size`` makes the heartbeats hierarchical (:mod:`companion.fleet.hierarchy`).
     """
 
     def __init__(
@@ -111,6 +112,7 @@ class LocalFleet:
         load_fns: Mapping[str, Callable[[], float]] | None = None,
         on_lost: Callable[[CdLoss], None] | None = None,
         witness: str | None = None,
+        group_size: int | None = None,
     ) -> None:
         self.clock = clock
         self.config = config or HeartbeatConfig()
@@ -129,6 +131,7 @@ class LocalFleet:
                 config=self.config,
                 on_lost=self._lost if on_lost is None else on_lost,
                 witness=witness,
+                group_size=group_size,
             )
             self.nodes[cd] = node
             self.network.register_cd(cd, node.handle_beat)

@@ -7,7 +7,7 @@ beats to :meth:`CoordinatorNode.handle_beat`. Losses come out as :class:`CdLoss`
 events (to the ``on_lost`` callback and as :meth:`tick`'s return value); the
 heartbeat client hands them to :func:`companion.fleet.recovery.recover_lost_cd`.
 
-:class:`SdMonitor` is the CD→SD heartbeat: each CD beats the SDs
+:class:`SdMonitor` (:mod:`companion.fleet.sdmonitor`) is the CD→SD heartbeat: each CD beats the SDs
 :func:`assign_sds` gives it in the current view and reports silent ones.
 """
 
@@ -15,8 +15,9 @@ from __future__ import annotations
 
 import threading
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, replace
 
+from companion.fleet import hierarchy
 from companion.fleet.election import ElectionState, Role, fencing_epoch, initial_client, majority
 from companion.fleet.heartbeat import (
     Beat,
@@ -24,13 +25,21 @@ from companion.fleet.heartbeat import (
     ConfigError,
     HeartbeatConfig,
     HeartbeatTransport,
-    LatLon,
     LivenessTracker,
     PeerUnreachable,
-    SdBeat,
-    SdHeartbeatTransport,
 )
+from companion.fleet.sdmonitor import SdLoss, SdMonitor, assign_sds
+from companion.fleet.witness import witness_client_step
 from missions.clock import Clock
+
+__all__ = [
+    "CdLoss",
+    "CoordinatorNode",
+    "RoleChange",
+    "SdLoss",
+    "SdMonitor",
+    "assign_sds",
+]
 
 
 @dataclass(frozen=True)
@@ -50,18 +59,6 @@ class CdLoss:
     @property
     def silent_for_s(self) -> float:
         return self.detected_at_s - self.last_seen_s
-
-
-@dataclass(frozen=True)
-class SdLoss:
-    """A service drone that stopped answering its CD's heartbeats."""
-
-    sd_id: str
-    reported_by: str
-    detected_at_s: float
-    last_seen_s: float
-    last_position: LatLon | None
-    mission_seq: int | None
 
 
 @dataclass(frozen=True)
@@ -89,6 +86,9 @@ class CoordinatorNode:
     witness : the base station's id: a voter that owns no requests, never stands while
         two or more CDs are in the view, and takes over from the last one
         (see :mod:`companion.fleet.witness`). With it, the fleet stays live down to one CD.
+    group_size : when set, the client beats group leaders that forward to their groups
+        (:mod:`companion.fleet.hierarchy`) once the view has more than that many other CDs;
+        None beats every CD directly. Any node forwards when a beat asks it to.
     """
 
     def __init__(
@@ -104,7 +104,17 @@ class CoordinatorNode:
         on_lost: Callable[[CdLoss], None] | None = None,
         on_role: Callable[[RoleChange], None] | None = None,
         witness: str | None = None,
+        group_size: int | None = None,
     ) -> None:
+        if group_size is not None and not (
+            hierarchy.MIN_GROUP_SIZE <= group_size <= hierarchy.MAX_GROUP_SIZE
+        ):
+            raise ConfigError(
+                f"group_size must be in [{hierarchy.MIN_GROUP_SIZE}, "
+                f"{hierarchy.MAX_GROUP_SIZE}] or None, got {group_size}"
+            )
+        self.group_size = group_size
+        self.view_thinner = hierarchy.ViewThinner()
         if witness is not None and witness in members:
             raise ConfigError(f"the witness {witness!r} cannot also be a CD of {sorted(members)}")
         self.witness = witness
@@ -250,7 +260,26 @@ class CoordinatorNode:
 
     # -- inbound ---------------------------------------------------------------------
     def handle_beat(self, beat: Beat) -> BeatReply:
-        """A beat from the client or a candidate: grant, update the view and loads, answer."""
+        """A beat from the client or a candidate: grant, update the view and loads, answer.
+
+        A group leader (``beat.group_size``) then forwards the beat to its group, outside
+        the lock, and answers with their replies too.
+        """
+        with self._lock:
+            reply = self._answer(beat)
+            group: tuple[str, ...] = ()
+            if reply.accepted and beat.group_size and beat.members:
+                group = hierarchy.group_of(
+                    view=beat.members,
+                    client=beat.sender_id,
+                    group_size=beat.group_size,
+                    cd_id=self.cd_id,
+                )
+        if not group:
+            return reply
+        return replace(reply, relayed=hierarchy.forward(self, beat, group))
+
+    def _answer(self, beat: Beat) -> BeatReply:
         with self._lock:
             now = self.clock.monotonic()
             self.liveness.observe(beat.sender_id)
@@ -291,7 +320,7 @@ class CoordinatorNode:
             self.client_lost_at_s = None
             self.candidate_since_s = None
             self.election.evicted.update(beat.evicted)
-            if self.cd_id in beat.members or self.is_witness:
+            if beat.members and (self.cd_id in beat.members or self.is_witness):
                 self.members = tuple(sorted(m for m in beat.members if m != self.witness))
             for cd, v in beat.loads_m.items():
                 if cd != self.cd_id:
@@ -325,7 +354,7 @@ class CoordinatorNode:
             peers += [c for c in self.configured if c not in peers]
         return peers
 
-    def _beat(self) -> Beat:
+    def _beat(self, *, group_size: int = 0) -> Beat:
         return Beat(
             sender_id=self.cd_id,
             term=self.term,
@@ -336,14 +365,17 @@ class CoordinatorNode:
             evicted=()
             if self.is_witness and self.role is Role.CLIENT and not self.members
             else tuple(sorted(self.election.evicted)),
+            group_size=group_size,
         )
 
     def _send_all(
-        self, peers: Iterable[str], *, timeout_s: float | None = None
+        self, peers: Iterable[str], *, timeout_s: float | None = None, group_size: int = 0
     ) -> dict[str, BeatReply]:
-        beat = self._beat()
-        peers = list(peers)
         timeout_s = self.config.beat_timeout_s if timeout_s is None else timeout_s
+        return self.deliver(list(peers), self._beat(group_size=group_size), timeout_s=timeout_s)
+
+    def deliver(self, peers: list[str], beat: Beat, *, timeout_s: float) -> dict[str, BeatReply]:
+        """``beat`` to each of ``peers`` at once; the answers, a leader's relayed ones too."""
         fan_out = getattr(self.transport, "send_beats", None)
         if fan_out is not None:
             # All at once: a tick costs one beat timeout, however many peers are silent.
@@ -361,6 +393,9 @@ class CoordinatorNode:
             if isinstance(r, BeatReply):
                 replies[p] = r
                 self.liveness.observe(p)
+                for rr in r.relayed:
+                    replies.setdefault(rr.sender_id, rr)
+                    self.liveness.observe(rr.sender_id)
         return replies
 
     def _handle_replies(self, replies: dict[str, BeatReply]) -> bool:
@@ -432,7 +467,10 @@ class CoordinatorNode:
 
     def _client_step(self) -> list[CdLoss]:
         all_peers = self._peers()
-        replies = self._send_all(all_peers)
+        if self.group_size is not None and len(self.members) - 1 > self.group_size:
+            replies = hierarchy.client_round(self, all_peers, group_size=self.group_size)
+        else:
+            replies = self._send_all(all_peers)
         if not self._handle_replies(replies):
             return []
         if self.is_witness:
@@ -486,8 +524,6 @@ class CoordinatorNode:
 
     def _witness_client_step(self, replies: dict[str, BeatReply]) -> list[CdLoss]:
         """The base station holds the fleet: declare the last CD lost, then admit one back."""
-        from companion.fleet.witness import witness_client_step
-
         return witness_client_step(self, replies)
 
     def _set_role(self, role: Role) -> None:
@@ -498,113 +534,3 @@ class CoordinatorNode:
         self.role_log.append(change)
         if self.on_role is not None:
             self.on_role(change)
-
-
-def assign_sds(*, sd_ids: Iterable[str], cd_ids: Iterable[str]) -> dict[str, list[str]]:
-    """Which CD beats which SD: round robin over sorted ids, the same on every CD.
-
-    >>> assign_sds(sd_ids=["s1", "s2", "s3"], cd_ids=["c2", "c1"])
-    {'c1': ['s1', 's3'], 'c2': ['s2']}
-    """
-    cds = sorted(set(cd_ids))
-    if not cds:
-        raise ConfigError("no CD left to beat the service drones")
-    out: dict[str, list[str]] = {c: [] for c in cds}
-    for i, sd in enumerate(sorted(set(sd_ids))):
-        out[cds[i % len(cds)]].append(sd)
-    return out
-
-
-@dataclass
-class SdMonitor:
-    """One CD's heartbeats to its service drones; silent ones are reported once.
-
-    Call :meth:`set_watched` when the CD view changes (from :func:`assign_sds`), and
-    :meth:`tick` every interval.
-
-    ``contact_s`` (e.g. :meth:`CoordinatorNode.last_contact_s`) says when this CD last heard
-    the fleet: an SD is declared lost only if its silence window ran out while this CD was
-    still in contact. A CD cut off the network hears no SD either; without this rule it
-    reported every SD it beats as lost, and the report reached the base station when the
-    cut healed.
-    """
-
-    cd_id: str
-    clock: Clock
-    transport: SdHeartbeatTransport
-    config: HeartbeatConfig = field(default_factory=HeartbeatConfig)
-    on_lost: Callable[[SdLoss], None] | None = None
-    watched: set[str] = field(default_factory=set)
-    reported: set[str] = field(default_factory=set)
-    positions: dict[str, LatLon] = field(default_factory=dict)
-    mission_seq: dict[str, int] = field(default_factory=dict)
-    contact_s: Callable[[], float] | None = None
-
-    def __post_init__(self) -> None:
-        self.liveness = LivenessTracker(clock=self.clock, timeout_s=self.config.timeout_s)
-
-    def set_watched(self, sd_ids: Iterable[str]) -> None:
-        new = set(sd_ids) - self.reported
-        for sd in new - self.watched:
-            # A newly handed-over SD gets a full window from now.
-            self.liveness.since_s[sd] = self.clock.monotonic()
-            self.liveness.last_seen_s.pop(sd, None)
-        self.watched = new
-
-    def observe(self, sd_id: str, *, position: LatLon | None = None) -> None:
-        self.liveness.observe(sd_id)
-        if position is not None:
-            self.positions[sd_id] = position
-
-    def link_lost(self, sd_id: str) -> None:
-        self.liveness.link_lost(sd_id)
-
-    def link_restored(self, sd_id: str) -> None:
-        self.liveness.link_restored(sd_id)
-
-    def tick(self) -> list[SdLoss]:
-        beat = SdBeat(sender_id=self.cd_id, t_wall_s=self.clock.wall())
-        for sd in sorted(self.watched):
-            if sd in self.liveness.link_lost_at_s:
-                continue
-            try:
-                r = self.transport.send_sd_beat(sd, beat, timeout_s=self.config.beat_timeout_s)
-            except PeerUnreachable:
-                continue
-            self.observe(sd, position=r.position)
-            if r.mission_seq is not None:
-                self.mission_seq[sd] = r.mission_seq
-        for sd in self.liveness.silent(self.watched):
-            if sd in self.liveness.link_lost_at_s:
-                continue
-            # As for CDs: a last probe with a full interval's deadline before any verdict.
-            try:
-                r = self.transport.send_sd_beat(sd, beat, timeout_s=self.config.interval_s)
-            except PeerUnreachable:
-                continue
-            self.observe(sd, position=r.position)
-        now = self.clock.monotonic()
-        contact = self.contact_s() if self.contact_s is not None else now
-        out = []
-        for sd in self.liveness.silent(self.watched):
-            lost_at = self.liveness.link_lost_at_s.get(
-                sd, self.liveness.last_s(sd) + self.liveness.timeout_s
-            )
-            if contact < lost_at:
-                continue  # silent only since this CD lost the fleet: no verdict from here
-            out.append(
-                SdLoss(
-                    sd_id=sd,
-                    reported_by=self.cd_id,
-                    detected_at_s=now,
-                    last_seen_s=self.liveness.last_s(sd),
-                    last_position=self.positions.get(sd),
-                    mission_seq=self.mission_seq.get(sd),
-                )
-            )
-            self.reported.add(sd)
-            self.watched.discard(sd)
-        if self.on_lost is not None:
-            for loss in out:
-                self.on_lost(loss)
-        return out

@@ -31,6 +31,7 @@ from companion.fleet.grpc_adapter import (
     fleet_coordinator_service,
 )
 from companion.fleet.heartbeat import HeartbeatConfig
+from companion.fleet.hierarchy import auto_group_size
 from companion.fleet.loadlist import LoadListThinner
 from companion.fleet.membership import CdLoss, CoordinatorNode, RoleChange, SdLoss, SdMonitor
 from companion.fleet.recovery import RecoveryService
@@ -40,6 +41,10 @@ from missions.clock import Clock
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import FleetTLS, make_channel
+
+# From this many CDs on a member beats hierarchically by default (the XL fleet's 80 do; a
+# LARGE fleet's 8 gain nothing from it).
+HIERARCHY_FROM_CDS = 16
 
 
 @dataclass
@@ -120,8 +125,12 @@ class FleetMember:
         on_sd_lost: Callable[[SdLoss], None] | None = None,
         on_role: Callable[[RoleChange], None] | None = None,
         witness: tuple[str, str] | None = None,
+        group_size: int | None = None,
     ) -> FleetMember:
         """Wire node, transport, recovery, SD monitor and runner for ``cd_id``.
+
+        ``group_size``: hierarchical heartbeats (:mod:`companion.fleet.hierarchy`); None
+        picks ``⌈√n⌉`` from :data:`HIERARCHY_FROM_CDS` CDs on, flat below.
 
         ``peers`` maps every CD id (this one included or not) to its ``host:port``.
         ``witness`` is the base station's ``(id, host:port)`` (:mod:`companion.fleet.witness`);
@@ -132,6 +141,8 @@ class FleetMember:
         members = sorted(
             (set(peers) | ({cd_id} if not is_witness else set())) - {w[0] for w in [witness] if w}
         )
+        if group_size is None and len(members) >= HIERARCHY_FROM_CDS:
+            group_size = auto_group_size(len(members))
         targets = {k: v for k, v in peers.items() if k != cd_id}
         if witness is not None:
             # The witness is beaten like a peer; it reaches itself to adopt what it takes over.
@@ -176,6 +187,7 @@ class FleetMember:
             on_lost=lost,
             on_role=on_role,
             witness=None if witness is None else witness[0],
+            group_size=group_size,
         )
         notifier = GrpcReassignNotifier(issued_by=cd_id, transport=transport, clock=clock)
         recovery = RecoveryService(node=node, store=store, clock=clock, notify=notifier)
@@ -186,13 +198,13 @@ class FleetMember:
         monitor = SdMonitor(
             cd_id=cd_id, clock=clock, transport=transport, config=cfg, on_lost=sd_lost
         )
-        sd_ids = sorted(sd_targets or {})
-        # The runner only beats; the recovery sweep runs on the worker's thread.
+        # The runner only beats; the recovery sweep runs on the worker's thread. The SDs are
+        # the transport's (watch_sds adds those a registry lists later).
         runner = HeartbeatRunner(
             node=node,
             clock=clock,
             sd_monitor=None if is_witness else monitor,
-            sd_ids=lambda: sd_ids,
+            sd_ids=lambda: sorted(transport.sd_targets),
         )
         return cls(
             node=node,
@@ -207,6 +219,17 @@ class FleetMember:
     def attach(self, service: Any) -> Any:
         """Make a ``CoordinatorService`` answer Heartbeat through this member's node."""
         return fleet_coordinator_service(service, self.node)
+
+    def watch_sds(self, sd_targets: Mapping[str, str]) -> list[str]:
+        """Beat these SDs too (id -> ``host:port``), e.g. ones that joined later; returns the new ids."""
+        old = self.transport.sd_targets
+        new = sorted(k for k, v in sd_targets.items() if old.get(k) != v)
+        if new:
+            # Replaced, not changed in place: the runner's thread iterates the old dict.
+            self.transport.sd_targets = {**old, **sd_targets}
+            for k in new:
+                self.transport._sd_stubs.pop(k, None)  # a moved SD: a new channel
+        return new
 
     def start(self) -> FleetMember:
         if self.worker is not None:

@@ -55,6 +55,7 @@ if TYPE_CHECKING:
 
 def witness_client_step(node: CoordinatorNode, replies: dict[str, BeatReply]) -> list[CdLoss]:
     """One interval of the witness holding the fleet (after the last CD went silent)."""
+    # deferred: breaks an import cycle with companion.fleet.membership
     from companion.fleet.membership import CdLoss
 
     now = node.clock.monotonic()

@@ -21,6 +21,7 @@ def _pairs(text: str) -> dict[str, str]:
 
 
 def _run(args: argparse.Namespace) -> int:
+    # deferred: loads PIL, cryptography, grpc, ... only when needed
     from companion.sd.runtime import SdConfig, ServiceDroneProcess, load_coordinators
     from missions.fires import resolve_perimeter
 

@@ -32,6 +32,12 @@ from companion.sd.ground import person_spots
 from companion.sd.outbox import Outbox, OutboxEntry
 from missions.clock import Clock
 from missions.geodesy import haversine_m
+from missions.items import (
+    MAV_CMD_NAV_RETURN_TO_LAUNCH,
+    MAV_CMD_NAV_TAKEOFF,
+    MAV_CMD_NAV_WAYPOINT,
+    MissionItem,
+)
 from missions.perimeter import Perimeter
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
@@ -94,6 +100,8 @@ class ServiceDrone:
     perimeter : the known fire perimeter (fires outside it are reported).
     tls : this drone's fleet certificate, for mTLS.
     outbox : the durable outbox (default: one in memory, which does not survive a restart).
+    travel_mode_of : the travel mode ("foot" | "car") of a request from its rID, sent with it;
+        None sends none (the coordinator draws it).
     """
 
     def __init__(
@@ -112,8 +120,10 @@ class ServiceDrone:
         fire_margin_m: float = FIRE_MARGIN_M,
         submit_timeout_s: float = 5.0,
         outbox: Outbox | None = None,
+        travel_mode_of: Callable[[str], str] | None = None,
     ) -> None:
         self.sd_id = sd_id
+        self.travel_mode_of = travel_mode_of
         self.flight = flight
         self.frame_source = frames
         self._frames: Iterator[Frame] = iter(frames.frames())
@@ -126,15 +136,11 @@ class ServiceDrone:
         self.submit_timeout_s = submit_timeout_s
         self.stats = SdStats()
         self._stubs: dict[str, pbg.CoordinatorStub] = {}
+        self._stub_targets: dict[str, str] = {}
         self._channels: list[grpc.Channel] = []
-        self.coordinators = list(coordinators)
-        for c in self.coordinators:
-            ch = make_channel(c.target, tls=tls)
-            grpc.channel_ready_future(
-                ch
-            )  # connect (and handshake) now, not on the first person seen
-            self._channels.append(ch)
-            self._stubs[c.c_id] = pbg.CoordinatorStub(ch)
+        self._tls = tls
+        self.coordinators: list[CoordinatorPeer] = []
+        self.set_coordinators(coordinators)
         self._bs: pbg.BaseStationStub | None = None
         if base_station:
             ch = make_channel(base_station, tls=tls)
@@ -152,6 +158,18 @@ class ServiceDrone:
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._reported_fires: list[tuple[float, float]] = []
+
+    def set_coordinators(self, coordinators: Sequence[CoordinatorPeer]) -> None:
+        """Send to these CDs from now on (a registry's peer list changes as CDs come and go)."""
+        for c in coordinators:
+            if c.c_id not in self._stubs or self._stub_targets.get(c.c_id) != c.target:
+                ch = make_channel(c.target, tls=self._tls)
+                # Connect (and handshake) now, not on the first person seen.
+                grpc.channel_ready_future(ch)
+                self._channels.append(ch)
+                self._stubs[c.c_id] = pbg.CoordinatorStub(ch)
+                self._stub_targets[c.c_id] = c.target
+        self.coordinators = list(coordinators)
 
     # ---- per frame --------------------------------------------------------------------------
     def nearest_coordinators(self, lat_deg: float, lon_deg: float) -> list[CoordinatorPeer]:
@@ -240,6 +258,7 @@ class ServiceDrone:
                 stamps=stamps,
                 proposed_r_id=entry.r_id,
                 attempt=attempt,
+                travel_mode=self.travel_mode_of(entry.r_id) if self.travel_mode_of else "",
             )
             receivers: list[tuple[str, Any]] = [
                 (cd.c_id, self._stubs[cd.c_id])
@@ -405,5 +424,22 @@ class ServiceDroneService(pbg.ServiceDroneServicer):
         speed = request.speed_mps or SD_SPEED_MPS
         if not 0.0 < speed <= 30.0:
             abort_invalid(context, "speed_mps", f"{speed} is outside (0, 30]")
-        self.drone.flight.fly([item_from_pb(m) for m in request.items], speed_mps=speed)
-        return pb.Ack(ok=True, detail=f"{len(request.items)} items flying at {speed} m/s")
+        items = [item_from_pb(m) for m in request.items]
+        rtl = getattr(self.drone.flight, "rtl", None)
+        if is_way_home(items) and rtl is not None and self.drone.flight.telemetry() is not None:
+            # Nothing to survey, then RTL: an airborne drone goes home now (no new takeoff).
+            rtl()
+            return pb.Ack(ok=True, detail="returning to launch")
+        self.drone.flight.fly(items, speed_mps=speed, preloaded=request.preloaded)
+        src = " (uploaded by the base station)" if request.preloaded else ""
+        return pb.Ack(ok=True, detail=f"{len(request.items)} items flying at {speed} m/s{src}")
+
+
+def is_way_home(items: Sequence[MissionItem]) -> bool:
+    """A mission with no takeoff and no waypoint that ends in RTL: "come home"."""
+    cmds = {it.command for it in items[1:]}
+    return (
+        bool(items)
+        and items[-1].command == MAV_CMD_NAV_RETURN_TO_LAUNCH
+        and not cmds & {MAV_CMD_NAV_WAYPOINT, MAV_CMD_NAV_TAKEOFF}
+    )

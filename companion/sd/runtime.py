@@ -23,8 +23,12 @@ from typing import Any
 
 import grpc
 
-from companion.mavlink.flight import FlightLink
+from companion.deploy.health import LiveHealth, to_pb
+from companion.deploy.links import open_flight
+from companion.mavlink.flight import FlightLink, MavlinkFlight, scaled_link
+from companion.perception import load_detector, load_service_drone_detector
 from companion.perception.base import Detector
+from companion.perception.camera import open_camera
 from companion.sd import CAMERAS, DETECTORS
 from companion.sd.drone import CoordinatorPeer, ServiceDrone, ServiceDroneService
 from companion.sd.labelled import LabelledFrames, LabelReplayDetector, load_labelled_folder
@@ -64,7 +68,21 @@ class SdConfig:
     p_start: float = 0.8
     p_end: float = 0.2
     seed: int = 0
+    car_share: float | None = (
+        None  # requests by car (drawn from the rID, sent with it); None: none sent
+    )
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _mode_drawer(car_share: float | None) -> Callable[[str], str] | None:
+    """The SDs' travel mode of a request: the coordinators' draw from its rID (same share)."""
+    if car_share is None:
+        return None
+    # deferred: loads scipy only when needed
+    from companion.escape.modes import request_mode
+
+    share = float(car_share)
+    return lambda r_id: request_mode(r_id, car_share=share)
 
 
 def load_coordinators(path: str | Path) -> list[CoordinatorPeer]:
@@ -102,12 +120,8 @@ def make_detector(name: str, *, camera: str = "rgb", folder: str | Path | None =
     if name == "replay":
         return LabelReplayDetector()
     if name in DETECTORS and camera == "thermal":
-        from companion.perception import load_detector
-
         return load_detector("thermal", backend=name, threads=1)
     if name in DETECTORS:
-        from companion.perception import load_service_drone_detector
-
         return load_service_drone_detector(
             backend=name, folder=Path(folder) if folder is not None else None
         )
@@ -137,8 +151,6 @@ class ServiceDroneProcess:
         )
         self.flights: dict[str, FlightLink] = dict(flights or {})
         if not self.flights:
-            from companion.mavlink.flight import MavlinkFlight, scaled_link
-
             # 1 Hz telemetry is enough to geotag a frame every 2 s at 5 m/s (at most 5 m
             # stale) and keeps 40 links cheap.
             link = scaled_link(speedup=cfg.speedup, stream_rate_hz=1.0, tick_s=0.05)
@@ -149,8 +161,6 @@ class ServiceDroneProcess:
                     )
                 opts = cfg.extra.get("link_options", {}).get(sd_id)
                 if opts is not None:  # a drone file (companion.deploy): its identity, signing, UART
-                    from companion.deploy.links import open_flight
-
                     self.flights[sd_id] = open_flight(
                         cfg.mavlink_urls[sd_id], opts, clock=self.clock, link=link
                     )
@@ -166,8 +176,6 @@ class ServiceDroneProcess:
             tls = FleetTLS.load(cfg.certs_dir, sd_id) if cfg.certs_dir else None
             frames: Any
             if sd_id in cameras:
-                from companion.perception.camera import open_camera
-
                 frames = open_camera(cameras[sd_id], clock=self.clock, source=sd_id)
             else:
                 frames = (ThermalFrames if thermal else LabelledFrames)(
@@ -199,11 +207,10 @@ class ServiceDroneProcess:
                     else None
                 ),
                 frame_interval_s=cfg.frame_interval_s,
+                travel_mode_of=_mode_drawer(cfg.car_share),
             )
             self.drones[sd_id] = drone
             if cfg.extra.get("health"):  # a drone file: report the doctor's live checks
-                from companion.deploy.health import LiveHealth, to_pb
-
                 live = LiveHealth(
                     drone_id=sd_id, certs_dir=cfg.certs_dir, log_dir=cfg.extra.get("log_dir")
                 )
@@ -231,6 +238,8 @@ class ServiceDroneProcess:
             s["assigned"] = self.assigned[sd_id].is_set()
             s["outbox"] = asdict(d.outbox.counts())
             s["position"] = None if tel is None else [tel.lat_deg, tel.lon_deg, tel.alt_m]
+            # The autopilot's BATTERY_STATUS (-1: not known): the base station's battery watch.
+            s["battery_pct"] = -1.0 if tel is None else float(tel.battery_pct)
             # The mission item being flown (MISSION_CURRENT): the base station re-partitions
             # only what lies ahead of it after an SD loss.
             s["mission_seq"] = None if tel is None or not s["assigned"] else int(tel.mission_seq)

@@ -86,6 +86,7 @@ def build_fallback(
     certs_dir: str | None,
 ) -> CoordinatorProcess:
     """The base station's coordinator process, serving BaseStation and Coordinator on one port."""
+    # deferred: loads cryptography only when needed
     from companion.cd.runtime import CdConfig, CoordinatorProcess
 
     proc = CoordinatorProcess(

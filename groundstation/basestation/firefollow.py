@@ -135,12 +135,18 @@ def attach_fire_follower(
     targets: Callable[[], Mapping[str, str]],
     clock: Clock,
     tls: FleetTLS | None = None,
+    also: Callable[[Perimeter], None] | None = None,
 ) -> FireFollower:
-    """Make ``svc`` turn confirmed fire reports into versions and push them."""
+    """Make ``svc`` turn confirmed fire reports into versions and push them.
+
+    ``also`` gets each version too (the loss responder re-plans the SDs over it).
+    """
 
     def on_version(v: Perimeter) -> None:
         svc.state.perimeter_version = v.version_id
         svc.current_perimeter = v
+        if also is not None:
+            also(v)
 
     follower = FireFollower(
         start=start, targets=targets, clock=clock, tls=tls, on_version=on_version

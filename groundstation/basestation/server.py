@@ -6,7 +6,8 @@ import json
 import signal
 import threading
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -15,6 +16,8 @@ from groundstation.basestation.fallback import FallbackConfig, build_fallback
 from groundstation.basestation.firefollow import attach_fire_follower, targets_from_fleet_file
 from groundstation.basestation.service import BaseStationService
 from groundstation.certs import fleet_roster
+from groundstation.livemap.basestation import attach_map
+from missions.clock import SystemClock
 from missions.perimeter import Perimeter
 from missions.placement import farthest_first, sample_candidates
 from missions.proto import aeroresq_pb2_grpc as pbg
@@ -69,8 +72,6 @@ def serve(cfg: ServeConfig, *, stop: threading.Event | None = None) -> int:
     server.start()
     live = None
     if cfg.map is not None:
-        from groundstation.livemap.basestation import attach_map
-
         live = attach_map(svc, cfg.map, perimeter=perimeter)
     if cfg.port_file:
         write_atomic_text(cfg.port_file, f"{port}\n")
@@ -91,8 +92,6 @@ def _serve_with_fallback(
     svc: BaseStationService, cfg: ServeConfig, *, stop: threading.Event | None
 ) -> int:
     """BaseStation and the base station's Coordinator (fallback intake, witness) on one port."""
-    from dataclasses import replace
-
     assert cfg.fallback is not None
     proc = build_fallback(
         svc,
@@ -124,8 +123,6 @@ def _serve_with_fallback(
 
 def _follow_fire(svc: BaseStationService, cfg: ServeConfig, perimeter: Perimeter) -> None:
     """Fire reports -> versions -> every CD (the fleet file's) and the base station's own."""
-    from missions.clock import SystemClock
-
     fb = cfg.fallback
     clock = SystemClock(
         speedup=fb.speedup if fb else 1.0, anchor_wall_s=fb.anchor_wall_s if fb else None
@@ -143,8 +140,6 @@ def _follow_fire(svc: BaseStationService, cfg: ServeConfig, perimeter: Perimeter
 
 def _own_target(cfg: ServeConfig) -> str | None:
     """This base station's address, once its port file is written."""
-    from pathlib import Path
-
     if cfg.port_file and Path(cfg.port_file).exists():
         port = Path(cfg.port_file).read_text().strip()
         return f"127.0.0.1:{port}" if port else None

@@ -16,7 +16,9 @@ from pathlib import Path
 from typing import IO, Any
 
 import grpc
+from google.protobuf.json_format import MessageToDict
 
+from groundstation.basestation.registry import PeerRegistry, handle_list_peers, handle_register
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.limits import MAX_FLEET
@@ -79,6 +81,11 @@ class BaseStationService(pbg.BaseStationServicer):
         self.on_fire_report = on_fire_report
         self.on_lost_drone = on_lost_drone
         self.hover_alt_m = hover_alt_m
+        # The drone registry (groundstation.basestation.registry): Register / ListPeers.
+        self.registry = PeerRegistry(
+            known_drones=self.known_drones,
+            on_change=self._registry_changed,
+        )
         self._lock = threading.Lock()
         self._log: IO[str] | None = None
         if log_path is not None:
@@ -86,8 +93,6 @@ class BaseStationService(pbg.BaseStationServicer):
             self._log = open(log_path, "a", buffering=1)  # noqa: SIM115 - closed in close()
 
     def _record(self, kind: str, msg: Any) -> None:
-        from google.protobuf.json_format import MessageToDict
-
         if self._log is None:
             return
         line = json.dumps(
@@ -100,6 +105,12 @@ class BaseStationService(pbg.BaseStationServicer):
         )
         with self._lock:
             self._log.write(line + "\n")
+
+    def _registry_changed(self, kind: str, drone_id: str) -> None:
+        # The log keeps who joined and whose entry ran out (a drone that went silent);
+        # a flying drone "moves" on every renewal, which the log leaves out.
+        if kind in ("joined", "expired"):
+            self._record(f"registry_{kind}", pb.Ack(ok=kind == "joined", detail=drone_id))
 
     def close(self) -> None:
         with self._lock:
@@ -249,3 +260,11 @@ class BaseStationService(pbg.BaseStationServicer):
         reply: pb.SubmitRequestReply = self.fallback.SubmitRequest(request, context)
         self._record("fallback_request", reply)
         return reply
+
+    def Register(
+        self, request: pb.RegisterRequest, context: grpc.ServicerContext
+    ) -> pb.RegisterReply:
+        return handle_register(self.registry, request, context)
+
+    def ListPeers(self, request: pb.ListPeersRequest, context: grpc.ServicerContext) -> pb.PeerList:
+        return handle_list_peers(self.registry, request, context)

@@ -10,7 +10,9 @@ directly.
 
 from __future__ import annotations
 
-from collections.abc import Mapping, Sequence
+from collections.abc import Collection, Mapping, Sequence
+
+import grpc
 
 from missions.errors import AeroResQError
 from missions.items import MissionItem
@@ -32,15 +34,17 @@ def assign_missions(
     version: str,
     tls: FleetTLS | None = None,
     timeout_s: float = 30.0,
+    preloaded: Collection[str] = (),
 ) -> dict[str, str]:
     """Send every SD its mission; returns each SD's acknowledgement text.
+
+    ``preloaded``: SDs whose autopilot the base station already gave the mission over its
+    own MAVLink link (:mod:`groundstation.upload`); they check it is there and fly it.
 
     Raises
     ------
     AssignmentError : an SD has no address, refused its mission, or did not answer.
     """
-    import grpc
-
     acks = {}
     for sd_id, items in missions.items():
         if sd_id not in targets:
@@ -54,6 +58,7 @@ def assign_missions(
                         version=version,
                         items=[item_to_pb(it) for it in items],
                         speed_mps=speed_mps,
+                        preloaded=sd_id in preloaded,
                     ),
                     timeout=timeout_s,
                 )

@@ -18,36 +18,25 @@ from __future__ import annotations
 import asyncio
 import queue
 import threading
-from collections.abc import Callable, Coroutine, Mapping, Sequence
+from collections.abc import Callable, Coroutine, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from groundstation.replan.cd_loss import HoverReplan, replan_after_cd_loss
+from groundstation.replan.errors import ReplanUploadError
+from groundstation.replan.perimeter_follow import PerimeterReplan, replan_for_perimeter
 from groundstation.replan.sd_loss import SdReplan, replan_after_sd_loss
 from groundstation.replan.vehicles import MissionSink, Mover
-from missions import progress
+from groundstation.replan.waypoints import flown_waypoints, survey_waypoints, unflown
 from missions.clock import Clock
-from missions.items import MAV_CMD_NAV_WAYPOINT, MissionItem
+from missions.items import MissionItem
+from missions.partition import InsufficientFleet
 from missions.perimeter import Perimeter
 
 LatLon = tuple[float, float]
+__all__ = ["LossResponder", "survey_waypoints", "unflown"]
+
 SdState = Mapping[str, tuple[LatLon | None, int | None]]  # sd -> (position, current mission seq)
-
-
-def survey_waypoints(items: Sequence[MissionItem]) -> tuple[list[LatLon], list[int]]:
-    """The survey waypoints of a mission (home excluded) and their mission seqs."""
-    pts, seqs = [], []
-    for i, it in enumerate(items):
-        if i > 0 and it.command == MAV_CMD_NAV_WAYPOINT:
-            pts.append((it.lat_deg, it.lon_deg))
-            seqs.append(i)
-    return pts, seqs
-
-
-def unflown(items: Sequence[MissionItem], mission_seq: int | None) -> list[LatLon]:
-    """Waypoints not yet reached: from the current mission item on (all when unknown)."""
-    pts, seqs = survey_waypoints(items)
-    return progress.unflown(pts, flown=progress.flown_before(seqs, mission_seq=mission_seq))
 
 
 @dataclass
@@ -66,12 +55,17 @@ class LossResponder:
     cd_alt_m: float = 60.0
     seed: int = 0
     run: Callable[[Coroutine[Any, Any, Any]], Any] = asyncio.run
-    results: list[SdReplan | HoverReplan] = field(default_factory=list)
+    results: list[SdReplan | HoverReplan | PerimeterReplan] = field(default_factory=list)
     errors: list[str] = field(default_factory=list)
     lost: set[str] = field(default_factory=set)
+    battery_pct: Callable[[], Mapping[str, float]] | None = None  # SD -> % (energy check)
+    refused: list[str] = field(default_factory=list)  # perimeter replans the energy check refused
+    flown: list[LatLon] = field(default_factory=list)  # waypoints flown under replaced missions
+    not_started: set[str] = field(default_factory=set)  # SDs that did not take their last plan
 
     def __post_init__(self) -> None:
         self._q: queue.Queue[tuple[str, str, float] | None] = queue.Queue()
+        self._versions: list[Perimeter] = []
         self._thread = threading.Thread(target=self._work, name="loss-responder", daemon=True)
         self._thread.start()
 
@@ -82,6 +76,11 @@ class LossResponder:
     def report(self, *, drone_id: str, role: str) -> None:
         self._q.put((drone_id, role, self.clock.monotonic()))
 
+    def perimeter_changed(self, version: Perimeter) -> None:
+        """A new perimeter version: re-plan the SDs over its unsurveyed part (queued)."""
+        self._versions.append(version)
+        self._q.put((str(version.version_id), "perimeter", self.clock.monotonic()))
+
     def _work(self) -> None:
         while True:
             job = self._q.get()
@@ -89,7 +88,10 @@ class LossResponder:
                 if job is None:
                     return
                 drone, role, t = job
-                self.handle(drone_id=drone, role=role, detected_at_s=t)
+                if role == "perimeter":
+                    self.follow(self._versions.pop(0))
+                else:
+                    self.handle(drone_id=drone, role=role, detected_at_s=t)
             except Exception as exc:  # keep serving later reports; say what failed
                 self.errors.append(f"{type(exc).__name__}: {exc}")
             finally:
@@ -102,6 +104,47 @@ class LossResponder:
         self._q.put(None)
         self._thread.join(timeout=10)
 
+    def follow(self, version: Perimeter) -> PerimeterReplan | None:
+        """Re-plan the live SDs over ``version`` now; None if the energy check refused it."""
+        state = self.sd_state()
+        live = {sd: items for sd, items in self.missions.items() if sd not in self.lost}
+        seqs = {sd: state.get(sd, (None, None))[1] for sd in live}
+        positions = {
+            sd: state.get(sd, (None, None))[0]
+            or (unflown(items, seqs[sd]) or [self.base_latlon])[0]
+            for sd, items in live.items()
+        }
+        try:
+            res: PerimeterReplan = self.run(
+                replan_for_perimeter(
+                    perimeter=version,
+                    missions=live,
+                    positions=positions,
+                    mission_seq=seqs,
+                    base_latlon=self.base_latlon,
+                    sink=self.sink,
+                    clock=self.clock,
+                    battery_pct=self.battery_pct() if self.battery_pct is not None else None,
+                    already_flown=self.flown,
+                    alt_m=self.sd_alt_m,
+                    seed=self.seed,
+                    on_short="split",
+                )
+            )
+        except InsufficientFleet as exc:  # keep flying what can be finished; say why
+            self.refused.append(f"{version.version_id}: {exc}")
+            return None
+        for sd, items in live.items():
+            self.flown += flown_waypoints(items, seqs[sd])
+        self.missions.update({sd: list(res.missions[sd]) for sd in res.uploaded})
+        self.not_started -= set(res.uploaded)
+        if res.left_over:  # announced: what these drones cannot fly on this battery
+            n = sum(len(v) for v in res.left_over.values())
+            self.refused.append(f"{version.version_id}: {n} waypoints need more drones")
+        self.perimeter = version
+        self.results.append(res)
+        return res
+
     def handle(
         self, *, drone_id: str, role: str, detected_at_s: float | None = None
     ) -> SdReplan | HoverReplan | None:
@@ -113,8 +156,11 @@ class LossResponder:
                 raise KeyError(f"lost SD {drone_id!r} has no known mission")
             self.lost.add(drone_id)
             state = self.sd_state()
+            # A drone that never took its last plan reports the seq of an older mission.
             remaining = {
-                sd: unflown(items, state.get(sd, (None, None))[1])
+                sd: unflown(
+                    items, None if sd in self.not_started else state.get(sd, (None, None))[1]
+                )
                 for sd, items in self.missions.items()
             }
             positions = {}
@@ -127,7 +173,7 @@ class LossResponder:
                 )
             res: SdReplan | HoverReplan = self.run(
                 replan_after_sd_loss(
-                    lost=[drone_id],
+                    lost=sorted(self.lost & set(self.missions)),
                     remaining=remaining,
                     positions=positions,
                     base_latlon=self.base_latlon,
@@ -136,11 +182,18 @@ class LossResponder:
                     alt_m=self.sd_alt_m,
                     detected_at_s=detected_at_s,
                     seed=self.seed,
+                    raise_on_failure=False,
                 )
             )
             assert isinstance(res, SdReplan)
+            # The plan stands even where an upload failed: a drone that did not take its part
+            # is usually dead too, and its part is re-planned when it is reported lost.
             # Survivors with nothing left to fly stay known, with an empty mission.
             self.missions = {sd: list(res.missions.get(sd, [])) for sd in res.parts}
+            self.not_started = set(res.failed)
+            if res.failed:
+                self.results.append(res)
+                raise ReplanUploadError(res.failed, res.uploaded)
         elif role == "cd":
             if drone_id not in self.hover:
                 raise KeyError(f"lost CD {drone_id!r} has no known hover point")

@@ -7,11 +7,10 @@ import json
 from typing import Any
 
 from sitl.emulate.cli import add_emulate_args, config_from_args, headline
+from sitl.emulate.run import run_emulation
 
 
 def _bench(args: argparse.Namespace) -> int:
-    from sitl.emulate.run import run_emulation
-
     report = run_emulation(config_from_args(args))
     r, e2e = report["requests"], report["latency_ms"]["end_to_end"]
     print(headline(report))

@@ -9,7 +9,10 @@ from typing import Any
 from companion.sd import CAMERAS, DETECTORS
 from missions.cliutil import any_int, finite_float, number, positive_int
 from missions.errors import InputError
-from sitl.emulate.run import FLEETS
+from sitl.emulate.fault_run import emulation_heartbeat_s
+from sitl.emulate.run import FLEETS, EmulateConfig, run_emulation
+from sitl.evacuate.bench import parse_share
+from sitl.scenarios.faults import add_fault_args, faults_from_args, preset
 
 DEFAULT_FIRE = "paradise"
 PARADISE_AT = "08:30"  # the paradise version the fleet plans on (HH:MM local)
@@ -22,8 +25,6 @@ def resolve_defaults(args: argparse.Namespace) -> argparse.Namespace:
     command's defaults. ``--at`` defaults to 08:30 on paradise and to the fire's final
     version elsewhere (palisades versions are ISO date-times, not HH:MM).
     """
-    from sitl.scenarios.faults import preset
-
     defaults = dict(
         getattr(args, "emulate_defaults", None)
         or {"fire": DEFAULT_FIRE, "fleet": "small", "duration": 1800.0}
@@ -155,8 +156,9 @@ def add_emulate_args(
     p.add_argument(
         "--autopilot",
         default="ours",
-        metavar="ours|arducopter[:N]",
-        help="fly N drones (CDs first; all without :N) on real ArduCopter SITL processes "
+        metavar="ours|arducopter[:N|:cds|:sds|:ID,...]",
+        help="fly these drones on real ArduCopter SITL processes: all, the first N of "
+        "CDs-then-SDs, the CDs, the SDs, or the ids listed; the base station uploads their missions "
         "(the binary: $ARDUPILOT_SITL or ../shared/tools/ardupilot/arducopter)",
     )
     p.add_argument(
@@ -167,7 +169,13 @@ def add_emulate_args(
         "written to OUT/status/map.port)",
     )
     p.add_argument("--map-token", default=None, help="the map's token (required off loopback)")
-    from sitl.scenarios.faults import add_fault_args
+    p.add_argument(
+        "--spares",
+        type=number(lo=0, hi=64, integer=True, what="a spare-SD count"),
+        default=None,
+        help="the fleet's spare pool: SDs on the pad at the base, launched by the battery watch "
+        "to take over a drone before its reserve (default 0; a --scenario: its own)",
+    )
 
     add_fault_args(p)
     p.add_argument(
@@ -176,9 +184,6 @@ def add_emulate_args(
 
 
 def config_from_args(args: argparse.Namespace) -> Any:
-    from sitl.emulate.run import EmulateConfig
-    from sitl.evacuate.bench import parse_share
-
     n_cd, n_sd = getattr(args, "cd", None), getattr(args, "sd", None)
     if (n_cd is None) != (n_sd is None) or min(n_cd or 1, n_sd or 1) < 1:
         raise InputError(f"--cd and --sd go together, each >= 1 (got --cd {n_cd} --sd {n_sd})")
@@ -195,16 +200,21 @@ def config_from_args(args: argparse.Namespace) -> Any:
         and str(getattr(args, "fire", "")).lower() == "paradise"
     )
     if timeline:
+        # deferred: loads cryptography, grpc only when needed
         from sitl.timeline.emulate import TIMELINE_START_AT
 
         args.at = TIMELINE_START_AT
-    from sitl.emulate.fault_run import emulation_heartbeat_s
-    from sitl.scenarios.faults import faults_from_args
 
     faults = [str(f) for f in faults_from_args(args)]
     hb = getattr(args, "heartbeat_interval_s", None)
     hb = hb if hb is not None else (emulation_heartbeat_s(args.speedup) if faults else 30.0)
+    spares = getattr(args, "spares", None)
+    if spares is None:
+        spares = preset(args.scenario).spares if getattr(args, "scenario", None) else 0
+    if not 0 <= spares <= 64:
+        raise InputError(f"--spares {spares}: the pool holds 0 to 64 spare SDs")
     return EmulateConfig(
+        spares=spares,
         faults=faults,
         heartbeat_interval_s=hb,
         fire=args.fire,
@@ -298,8 +308,6 @@ def _outcome_lines(outcomes: dict[str, Any] | None) -> str:
 
 
 def _run(args: argparse.Namespace) -> int:
-    from sitl.emulate.run import run_emulation
-
     report = run_emulation(config_from_args(args))
     print(headline(report))
     print(

@@ -16,6 +16,12 @@ from companion.deploy.tomlwrite import dump_config
 HEADER = "Written by `aeroresq emulate`: one drone of the emulated fleet (see deploy/*.toml)."
 
 
+# Wall seconds of MAVLink silence before a companion gives its link up. A Jetson on a UART
+# hears its autopilot every 0.1 s (5 s is its default); the emulation's vehicles share two
+# loaded cores with 50 processes, where a LARGE fleet's SITL loop can stall for seconds.
+EMU_LINK_TIMEOUT_S = 30.0
+
+
 def _emulation(common: dict[str, Any]) -> dict[str, Any]:
     return {
         "speedup": common["speedup"],
@@ -57,7 +63,11 @@ def write_cd_file(
     text = dump_config(
         {
             "drone": {"id": cd, "role": "cd"},
-            "mavlink": {"url": mavlink_url, "system_id": system_id},
+            "mavlink": {
+                "url": mavlink_url,
+                "system_id": system_id,
+                "link_timeout_s": EMU_LINK_TIMEOUT_S,
+            },
             "store": {"uri": store_uri},
             "mission": {
                 **_mission(fire, at),
@@ -106,6 +116,7 @@ def write_sd_files(
     state_dir: str | None = None,
     camera: str = "rgb",
     frame_interval_s: float = 2.0,
+    car_share: float | None = None,
 ) -> list[Path]:
     """One file per SD of process ``name``; the first names the process's status files."""
     paths = []
@@ -114,7 +125,11 @@ def write_sd_files(
         text = dump_config(
             {
                 "drone": {"id": sd, "role": "sd"},
-                "mavlink": {"url": mavlink_urls[sd], "system_id": system_ids[sd]},
+                "mavlink": {
+                    "url": mavlink_urls[sd],
+                    "system_id": system_ids[sd],
+                    "link_timeout_s": EMU_LINK_TIMEOUT_S,
+                },
                 "camera": {
                     "source": "labelled",
                     "path": frames_dir,
@@ -122,7 +137,12 @@ def write_sd_files(
                     "fps": 1.0 / frame_interval_s,
                 },
                 "model": {"backend": detector},
-                "mission": {**_mission(fire, at), "duration_s": duration_s, "wait_s": 600.0},
+                "mission": {
+                    **_mission(fire, at),
+                    "duration_s": duration_s,
+                    "wait_s": 600.0,
+                    "car_share": car_share,  # the SDs send each request's mode (the CDs' draw)
+                },
                 "fleet": {"base_station": base_station, "coordinators_file": coordinators_file},
                 "tls": {"certs_dir": certs_dir},
                 "logging": {

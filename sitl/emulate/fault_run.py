@@ -12,7 +12,7 @@ With faults the launcher changes four things (:class:`FaultRun`):
   :class:`~sitl.scenarios.netcut.CutFabric` proxy, so a cut is silence, not a close;
 - SQLite runs share one store file (the stand-in for the replicated IoTDB), so
   the new heartbeat client can read the lost CD's requests;
-- :func:`~sitl.scenarios.faults.schedule_faults` fires the faults on the fleet clock:
+- :func:`~sitl.fault_schedule.schedule_faults` fires the faults on the fleet clock:
   ``kill -9`` of the drone's process group and its SITL vehicle, cuts, battery
   failure, ``IoTDBCluster.stop_datanode``.
 
@@ -31,13 +31,17 @@ import statistics
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 from missions.clock import Clock
 from missions.perimeter import Perimeter
-from sitl.scenarios.faults import FaultSchedule, ScenarioFault
+from sitl.emulate.report import _events, _open_store, summary
+from sitl.fault_schedule import FaultSchedule, schedule_faults
+from sitl.fault_spec import FaultSpec
+from sitl.scenarios.actions import emulation_actions
+from sitl.scenarios.netcut import CutFabric
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +57,27 @@ def emulation_heartbeat_s(speedup: float) -> float:
     return max(EMULATION_HEARTBEAT_S, MIN_BEAT_WALL_S * speedup)
 
 
-def drones_targeted(faults: Sequence[ScenarioFault]) -> set[str]:
+def _stranded(request: Any, survivors: Sequence[str]) -> bool:
+    """A moved request is lost if it is gone, or still open on a drone that is not alive.
+
+    A request its owner finished (PROCESSED) before that owner died keeps the dead owner's id.
+    """
+    if request is None:
+        return True
+    return request.status.value in ("ACTIVE", "PENDING") and request.c_id_p not in survivors
+
+
+def _battery(status_files: Sequence[Path]) -> dict[str, float]:
+    """Each SD's battery percent from the SD processes' status files (missing: unknown)."""
+    out: dict[str, float] = {}
+    for p in status_files:
+        with contextlib.suppress(OSError, ValueError):
+            for sd, s in json.loads(p.read_text()).get("drones", {}).items():
+                out[sd] = float(s.get("battery_pct", -1.0))
+    return out
+
+
+def drones_targeted(faults: Sequence[FaultSpec]) -> set[str]:
     """Drone ids named by the faults (aliases such as ``client`` are resolved later)."""
     return {f.target for f in faults if f.kind != "datanode" and f.target[:2] in ("cd", "sd")}
 
@@ -95,7 +119,7 @@ class FaultRun:
     def __init__(
         self,
         *,
-        faults: Sequence[ScenarioFault],
+        faults: Sequence[FaultSpec],
         out: Path,
         clock: Clock,
         perimeter: Perimeter,
@@ -112,10 +136,10 @@ class FaultRun:
         self.seed = seed
         self.fabric: Any = None
         if any(f.kind == "cut" for f in self.faults):
-            from sitl.scenarios.netcut import CutFabric
-
             self.fabric = CutFabric()
         self.killed: set[str] = set()  # drones whose process is gone for good
+        self.handed_off: set[str] = set()  # SDs a spare replaces (sitl.emulate.spares)
+        self.sd_status_files: list[Path] = []
         self.detections: dict[str, Detection] = {}
         self.responder: Any = None
         self.schedule: FaultSchedule | None = None
@@ -133,6 +157,7 @@ class FaultRun:
         With ``fallback`` (a ``groundstation.basestation.fallback.FallbackConfig``) it also
         routes when no CD answers and is the fleet's witness (one port for both services).
         """
+        # deferred: loads cryptography, grpc, scipy only when needed
         from groundstation.basestation.server import hover_points
         from groundstation.basestation.service import BaseStationService
         from missions.proto import aeroresq_pb2_grpc as pbg
@@ -159,6 +184,7 @@ class FaultRun:
         )
         svc.state.perimeter_version = perimeter.version_id
         if fallback is not None:
+            # deferred: loads cryptography, grpc, scipy only when needed
             from groundstation.basestation.firefollow import (
                 attach_fire_follower,
                 targets_from_fleet_file,
@@ -174,6 +200,7 @@ class FaultRun:
                 ),
                 clock=self.clock,
                 tls=self.tls,
+                also=self._perimeter_changed,
             )
             return self._start_fallback(svc, fallback)
         server = make_server(max_workers=8)
@@ -184,8 +211,7 @@ class FaultRun:
         return f"127.0.0.1:{port}"
 
     def _start_fallback(self, svc: Any, fallback: Any) -> str:
-        from dataclasses import replace
-
+        # deferred: loads grpc, scipy only when needed
         from groundstation.basestation.fallback import build_fallback
 
         port_file = self.out / "status" / "bs.port"
@@ -208,10 +234,17 @@ class FaultRun:
         self.bs_target = f"127.0.0.1:{proc.port}"
         return self.bs_target
 
+    def _perimeter_changed(self, version: Perimeter) -> None:
+        # SD missions follow the fire: the responder re-plans them, after any loss queued first.
+        if self.responder is not None:
+            self.responder.perimeter_changed(version)
+
     def _on_lost(self, msg: Any) -> None:
         drone, role = str(msg.drone_id), str(msg.role)
         if role == "sd" and drone not in self.killed and self.finished(drone):
             # Its process ended the survey and exited: silence, but nothing to re-partition.
+            return
+        if drone in self.handed_off:  # a spare already has its unflown waypoints
             return
         with self._lock:
             first = drone not in self.detections
@@ -275,13 +308,14 @@ class FaultRun:
         t0_s: float,
     ) -> None:
         """Hand the responder to the base station and schedule the faults from ``t0_s`` (fleet clock)."""
+        # deferred: loads cryptography, grpc, pymavlink, ... only when needed
         from groundstation.replan import GrpcMissionSink, LossResponder
-        from sitl.scenarios.actions import emulation_actions
-        from sitl.scenarios.faults import schedule_faults
+
+        self.sd_status_files = list(sd_status_files)  # a spare's file joins when it launches
 
         def sd_state() -> dict[str, tuple[LatLon | None, int | None]]:
             out: dict[str, tuple[LatLon | None, int | None]] = {}
-            for p in sd_status_files:
+            for p in self.sd_status_files:
                 with contextlib.suppress(OSError, ValueError):
                     for sd, s in json.loads(p.read_text()).get("drones", {}).items():
                         pos = s.get("position")
@@ -305,6 +339,7 @@ class FaultRun:
             mover=self.moves,
             clock=self.clock,
             seed=self.seed,
+            battery_pct=lambda: _battery(self.sd_status_files),
         )
         self.sd_missions_before = {k: list(v) for k, v in plan.sd_missions.items()}
         self.hover_before = dict(plan.cd_hover)
@@ -392,8 +427,6 @@ class FaultRun:
         store_uris: Mapping[str, str],
     ) -> dict[str, Any]:
         """Add ``failures``, ``failover`` and the maps to ``report`` (and rewrite report.json)."""
-        from sitl.emulate.report import _events, _open_store, summary
-
         assert self.schedule is not None
         recoveries: list[dict[str, Any]] = []
         for cd in cd_ids:
@@ -444,11 +477,7 @@ class FaultRun:
                     else None
                 )
                 moved_all |= moved
-                f.lost = sum(
-                    1
-                    for rid in moved
-                    if rid not in requests or requests[rid].c_id_p not in survivors
-                )
+                f.lost = sum(1 for rid in moved if _stranded(requests.get(rid), survivors))
                 if (
                     not moved
                 ):  # older CD status without r_ids: what still sits on the lost CD is lost
@@ -516,9 +545,7 @@ class FaultRun:
             "duplicated_rows": rows - len(requests),
             "moved": len(moved_all),
             "moved_not_on_one_survivor": sum(
-                1
-                for rid in moved_all
-                if rid not in requests or requests[rid].c_id_p not in survivors
+                1 for rid in moved_all if _stranded(requests.get(rid), survivors)
             ),
             "processed_by_more_than_one_cd": sum(1 for s in processed_by.values() if len(s) > 1),
             "moved_processed_by_other_than_owner": sum(
@@ -554,6 +581,7 @@ class FaultRun:
         return report
 
     def _figures(self, out: Path) -> list[str]:
+        # deferred: loads PIL, matplotlib only when needed
         from sitl.scenarios.plots import plot_hover_map, plot_repartition_map
 
         paths: list[str] = []

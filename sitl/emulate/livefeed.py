@@ -20,6 +20,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from groundstation.livemap.outdir import TELEMETRY_NAME, telemetry_row
+from sitl.emulate.procs import cli_args
 
 log = logging.getLogger(__name__)
 
@@ -30,7 +31,7 @@ class EmulationFeed:
     Parameters
     ----------
     emu : the running :class:`sitl.emulate.run.Emulation` (its SITL fleet, out folder,
-        config, store URIs and fault run are read, never changed).
+        config, store URIs and wiring are read, never changed).
     anchor_wall_s, speedup : the fleet clock's anchor and speedup.
     ids : drone id of each SITL vehicle, in the fleet's order.
     """
@@ -63,7 +64,7 @@ class EmulationFeed:
                     "fire": cfg.fire,
                     "at": cfg.at,
                     "mtls": cfg.mtls,
-                    "store_uris": {c: emu._store_uri(c) for c in ids if c.startswith("cd")},
+                    "store_uris": {c: emu.store_uri(c) for c in ids if c.startswith("cd")},
                 }
             )
             + "\n"
@@ -96,7 +97,7 @@ class EmulationFeed:
         self._replan_lines()
 
     def _replan_lines(self) -> None:
-        responder = getattr(self.emu.faults, "responder", None) if self.emu.faults else None
+        responder = getattr(self.emu.wiring.fault_run, "responder", None)
         results = list(getattr(responder, "results", None) or [])
         for res in results[self._replans :]:
             lost = ",".join(getattr(res, "lost", []))
@@ -153,7 +154,5 @@ def start_feed(emu: Any, *, anchor_wall_s: float, ids: list[str]) -> EmulationFe
     listen = emu.cfg.extra.get("map")
     token = emu.cfg.extra.pop("map_token", None)  # a secret: kept out of report.json
     if listen is not None:
-        from sitl.emulate.run import _cli
-
-        emu._spawn("map", _cli(*map_process_args(emu.out, listen=str(listen), token=token)))
+        emu.spawn("map", cli_args(*map_process_args(emu.out, listen=str(listen), token=token)))
     return feed

@@ -48,6 +48,7 @@ def summary(values: Sequence[float]) -> dict[str, float | int | None]:
 
 
 def _open_store(uri: str) -> Any:
+    # deferred: loads cryptography, grpc, scipy only when needed
     from companion.cd.runtime import open_request_store
 
     return open_request_store(uri)
@@ -189,6 +190,7 @@ def build_report(
         },
         "wall_s": round(wall_s, 1),
     }
+    # deferred: loads scipy only when needed
     from sitl.evacuate.emulated import emulation_outcomes
 
     report["outcomes"] = emulation_outcomes(
@@ -217,9 +219,11 @@ def figures(
     plan: Any,
     perimeter: Perimeter,
 ) -> None:
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib.pyplot as plt
 
     # Latency box plots, as the paper's overhead figure.

@@ -24,6 +24,7 @@ from tqdm import tqdm
 
 from missions.cliutil import any_int, number, positive_float, positive_int
 from missions.errors import InputError
+from sitl.evacuate.outcomes import summarize
 
 PST = dt.timezone(dt.timedelta(hours=-8))
 
@@ -83,10 +84,12 @@ def parse_share(text: str) -> float:
 
 
 def run_bench(args: argparse.Namespace) -> dict[str, Any]:
+    # deferred: loads networkx, scipy, shapely only when needed
     from companion.escape import load_groundmap, load_safe_zones
     from groundstation.groundmap.cache import ensure_groundmap
     from missions.fires import fire_versions, safe_zones_path
-    from sitl.evacuate.outcomes import summarize
+
+    # deferred: loads PIL, matplotlib, scipy, ... only when needed
     from sitl.evacuate.plots import write_bars, write_table, write_timelapse
     from sitl.evacuate.population import sample_evacuees
     from sitl.evacuate.sim import POLICIES, SimConfig, simulate
@@ -184,6 +187,7 @@ def run_bench(args: argparse.Namespace) -> dict[str, Any]:
 
 
 def run(args: argparse.Namespace) -> int:
+    # deferred: loads PIL, matplotlib only when needed
     from sitl.evacuate.plots import table_text
 
     report = run_bench(args)

@@ -20,17 +20,19 @@ from collections.abc import Iterable
 from pathlib import Path
 from typing import Any
 
+from companion.escape import load_groundmap, load_safe_zones
 from companion.escape.blocked import FireCheck
 from companion.escape.modes import request_mode
+from missions.errors import AeroResQError
+from missions.fires import fire_versions, safe_zones_path
 from missions.perimeter import Perimeter
 from sitl.evacuate.outcomes import Outcome, summarize
 from sitl.evacuate.population import Evacuee
+from sitl.evacuate.sim import SimConfig, simulate
 
 
 def _timeline(cfg: dict[str, Any], start: Perimeter) -> tuple[list[Perimeter], list[float]]:
     """The versions from ``start`` on (one when the fire did not move), seconds after ``start``."""
-    from missions.fires import fire_versions
-
     if not (cfg.get("extra") or {}).get("timeline") or start.time_utc is None:
         return [start], [0.0]
     vs = [v for v in fire_versions(str(cfg.get("fire", "paradise"))) if v.time_utc]
@@ -117,10 +119,6 @@ def emulation_outcomes(
 
 
 def _zone_kinds(fire: str) -> dict[str, str]:
-    from companion.escape import load_safe_zones
-    from missions.errors import AeroResQError
-    from missions.fires import safe_zones_path
-
     try:
         return {z.id: z.kind for z in load_safe_zones(safe_zones_path(fire))}
     except AeroResQError:
@@ -137,10 +135,8 @@ def _replays(
     end: float,
     share: float,
 ) -> dict[str, Any]:
-    from companion.escape import load_groundmap, load_safe_zones
+    # deferred: loads networkx only when needed
     from groundstation.groundmap.cache import ensure_groundmap
-    from missions.fires import safe_zones_path
-    from sitl.evacuate.sim import SimConfig, simulate
 
     fire = str(cfg.get("fire", "paradise"))
     gm = load_groundmap(ensure_groundmap(fire, progress=False)).warm()

@@ -22,11 +22,19 @@ import json
 from collections.abc import Sequence
 from typing import Any
 
-from companion.escape import NoEscapeRoute, OutsideGroundMap, make_planner
+from companion.escape import (
+    NoEscapeRoute,
+    OutsideGroundMap,
+    load_groundmap,
+    load_safe_zones,
+    make_planner,
+)
 from companion.escape.groundmap import GroundMap
 from companion.escape.route import SafeZone
 from missions.cliutil import number
+from missions.fires import fire_versions, load_fire, safe_zones_path
 from missions.perimeter import Perimeter
+from sitl.emulate.report import _open_store
 
 CLASSES = ("outside_map", "margin", "few_safe_places", "moving_fire", "trapped")
 
@@ -89,10 +97,8 @@ def classify_no_route(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from companion.escape import load_groundmap, load_safe_zones
+    # deferred: loads networkx only when needed
     from groundstation.groundmap.cache import ensure_groundmap
-    from missions.fires import fire_versions, load_fire, safe_zones_path
-    from sitl.emulate.report import _open_store
 
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--store", action="append", required=True, help="store URI(s) of a run")

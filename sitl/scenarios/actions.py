@@ -1,7 +1,7 @@
 """The emulation's fault actions from the handles it already holds.
 
-:func:`emulation_actions` builds the :class:`~sitl.scenarios.faults.FaultActions` that
-:func:`~sitl.scenarios.faults.schedule_faults` fires:
+:func:`emulation_actions` builds the :class:`~sitl.fault_schedule.FaultActions` that
+:func:`~sitl.fault_schedule.schedule_faults` fires:
 
 ========== ===============================================================================
 kind       what happens
@@ -26,8 +26,8 @@ import signal
 from collections.abc import Callable, Mapping, Sequence
 from typing import Any
 
+from sitl.fault_schedule import FaultActions
 from sitl.fault_spec import FaultError, FaultSpec
-from sitl.scenarios.faults import FaultActions
 
 
 def kill_pid(pid: int, *, group: bool = True) -> None:

@@ -34,12 +34,14 @@ from typing import Any
 from companion.fleet.bench import bench_packing_gap, bench_rebalance
 from companion.store import RequestStore, open_store
 from missions.cliutil import any_int, finite_float
+from missions.clock import SystemClock
 from missions.errors import AeroResQError
+from sitl.iotdb.state import load_state, state_path
+from sitl.scenarios.faults import preset
+from sitl.scenarios.preset_run import run_preset
 
 
 def _iotdb_urls() -> list[str]:
-    from sitl.iotdb.state import load_state, state_path
-
     st = load_state()
     if not st or "cluster" not in st:
         raise AeroResQError(
@@ -129,11 +131,11 @@ def bench_sd_replan(
     The vehicles run in their own process (``aeroresq sitl vehicle``) unless
     ``separate_process`` is False, so the base station's timing is not the SITL's.
     """
+    # deferred: loads cryptography, grpc, pymavlink, ... only when needed
     from groundstation.planning.planner import plan_fleet
     from groundstation.planning.replan import unsurveyed_from_plan
     from groundstation.replan import VehicleFleet, remaining_waypoints, replan_after_sd_loss
     from groundstation.replan.vehicles import FLEET_LINK_CONFIG, FLEET_RETRY
-    from missions.clock import SystemClock
     from missions.fires import load_fire
     from missions.mavlink import Vehicle
     from sitl.vehicle import SitlFleet
@@ -208,6 +210,7 @@ def bench_sd_replan(
         "mission_items": sum(len(v) for v in res.missions.values()),
     }
     if out_dir is not None:
+        # deferred: loads PIL, matplotlib, shapely only when needed
         from sitl.scenarios.plots import plot_repartition_map
 
         out["map"] = str(
@@ -225,9 +228,6 @@ def bench_sd_replan(
 
 def run_scenario(args: argparse.Namespace) -> int:
     """``--scenario NAME``: a preset on the fleet logic (virtual time) with a real store."""
-    from sitl.scenarios.faults import preset
-    from sitl.scenarios.preset_run import run_preset
-
     p = preset(args.scenario)
     out = Path(args.out) if args.out else None
     if out is not None:

@@ -12,22 +12,33 @@ Columns: **detect_s** (fault to the loss being declared, fleet s), **recover_s**
 every open request on a live owner and every outbox empty again), **lost** (detections
 made but neither in an outbox nor in the store, plus stored requests left on a dead
 owner), **duplicated** (stored requests beyond one per detection), **split** (intervals
-with two acting clients). The IoTDB DataNode row needs the running cluster (preset
-``DN`` of ``aeroresq emulate``); here it is listed as not measured.
+with two acting clients).
+
+Each row is a list of fault specs in the one grammar (:mod:`sitl.fault_spec`, e.g.
+``kill:client@20``, ``cut:client@20+60``), fired by the one scheduler
+(:mod:`sitl.fault_schedule`) on the bench's virtual clock. ``kill_store_node`` runs on a
+throwaway IoTDB 3+3 cluster of its own (replication 3, ports above ci-start's, a temp
+folder; never the shared one): ``datanode:1@20`` is a ``kill -9`` of one DataNode while
+the fleet writes. Its times are wall seconds (IoTDB's own failure detector runs on the
+wall clock): detect_s until ``show cluster`` no longer lists the node Running, recover_s
+until every acknowledged detection reads back from the store again.
 """
 
 from __future__ import annotations
 
 import argparse
-import functools
 import json
 import shutil
+import sys
 import tempfile
+import threading
+import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from tqdm import tqdm
 
 from companion.fleet.election import Role
@@ -36,12 +47,36 @@ from companion.fleet.local import LocalFleet
 from companion.fleet.membership import CdLoss
 from companion.fleet.recovery import OPEN_STATUSES, RecoveryService
 from companion.sd.outbox import Outbox, OutboxEntry
+from companion.store import open_store
 from companion.store.base import Request, RequestStatus, RequestStore
 from missions.cliutil import positive_int
 from missions.clock import VirtualClock
+from sitl.fault_schedule import FaultActions, FaultSchedule
+from sitl.fault_spec import FaultError, FaultSpec, parse_faults
+from sitl.iotdb.cluster import free_port_offset, start_cluster
+from sitl.iotdb.errors import IoTDBServerError
 
 BS = "bs"
-FAULTS = ("kill_sd", "kill_cd", "kill_client", "kill_bs", "kill_last_cd", "cut", "battery", "link")
+# Each row's faults, ``{t}`` the fault time (fleet s), and what the row shows.
+ROWS: dict[str, tuple[tuple[str, ...], str]] = {
+    "kill_sd": (("kill:sd0@{t}",), "sd0 killed, restarted by its service manager after 10 s"),
+    "kill_cd": (("kill:server@{t}",), "a server"),
+    "kill_client": (("kill:client@{t}",), "the client"),
+    "kill_bs": (("kill:bs@{t}",), "the witness dies; an odd view keeps its own majority"),
+    "kill_last_cd": (
+        ("kill:client@{t}", "kill:client@{t30}", "kill:client@{t60}"),
+        "every CD killed 30 s apart: the base station ends with all",
+    ),
+    "cut": (("cut:client@{t}+60",), "the client cut off for 60 s, then healed"),
+    "battery": (("battery:server@{t}",), "a server's battery failsafe landing, seen by its link"),
+    "link": (("link:server@{t}",), "a server's MAVLink link lost for good, seen by the client"),
+    "kill_store_node": (
+        ("datanode:1@{t}",),
+        "kill -9 of DataNode 1 of a throwaway IoTDB 3+3 (replication 3); wall s",
+    ),
+}
+FAULTS = tuple(ROWS)
+SD_RESTART_S = 10.0
 
 
 @dataclass
@@ -59,11 +94,11 @@ class Row:
 
 
 class _Fleet:
-    def __init__(self, *, n_cds: int, n_sds: int, dirpath: Path, interval_s: float) -> None:
-        from companion.store import open_store
-
+    def __init__(
+        self, *, n_cds: int, n_sds: int, dirpath: Path, interval_s: float, store_uri: str = ""
+    ) -> None:
         self.cfg = HeartbeatConfig(interval_s=interval_s, miss_count=3)
-        self.store: RequestStore = open_store(f"sqlite:{dirpath / 'fleet.sqlite'}")
+        self.store: RequestStore = open_store(store_uri or f"sqlite:{dirpath / 'fleet.sqlite'}")
         self.services: dict[str, RecoveryService] = {}
         self.cd_ids = [f"cd{i}" for i in range(n_cds)]
         self.fleet = LocalFleet(
@@ -80,6 +115,7 @@ class _Fleet:
         self.sd_ids = [f"sd{i}" for i in range(n_sds)]
         self.outboxes = {sd: self._open(sd) for sd in self.sd_ids}
         self.sd_dead: set[str] = set()
+        self.restarts: list[tuple[float, str]] = []  # (fleet s, SD) its service manager restarts
         self.losses: list[CdLoss] = []
         self.split = 0
 
@@ -131,7 +167,7 @@ class _Fleet:
                     continue
                 try:
                     r_id = self.intake(node, e, attempt)
-                except RuntimeError:
+                except Exception:  # refused, or its store write failed: no acknowledgement
                     continue
                 box.acked(e.detection_id, r_id=r_id, taken_by=node, duplicate=False)
                 break
@@ -192,115 +228,214 @@ def run_fault(
     detect_every_s: float = 4.0,
 ) -> Row:
     """One row of the matrix (see the module docstring)."""
+    if fault not in ROWS:
+        raise ValueError(f"unknown fault {fault!r}: one of {', '.join(FAULTS)}")
+    templates, note = ROWS[fault]
+    t = fault_at_s
+    specs = parse_faults([x.format(t=t, t30=t + 30.0, t60=t + 60.0) for x in templates])
+    if fault == "kill_store_node":
+        return _store_node_row(specs, note=note, n_cds=n_cds, n_sds=n_sds, interval_s=interval_s)
     tmp = Path(tempfile.mkdtemp(prefix=f"bench-faults-{fault}-"))
     f = _Fleet(n_cds=n_cds, n_sds=n_sds, dirpath=tmp, interval_s=interval_s)
     try:
-        t0 = f.clock.monotonic()
-        fired_at: float | None = None
-        recovered_at: float | None = None
-        actions: list[tuple[float, Callable[[], None]]] = []
-        note = ""
-        steps = int(run_s / interval_s)
-        every = max(1, int(detect_every_s / interval_s))
-        for k in range(steps):
-            now = f.clock.monotonic()
-            if fired_at is None and now - t0 >= fault_at_s:
-                fired_at = now
-                actions, note = _inject(fault, f, now)
-            while actions and actions[0][0] <= now:
-                actions.pop(0)[1]()
-            f.step(detect=k % every == 0)
-            needs_loss = fault not in ("kill_sd", "kill_bs")
-            if (
-                fired_at is not None
-                and recovered_at is None
-                and (not actions or fault == "cut")  # a cut is recovered before it heals
-                and (f.losses or not needs_loss)
-                and f.settled()
-            ):
-                recovered_at = f.clock.monotonic()
-        for _ in range(int(30.0 / interval_s)):  # drain the outboxes without new detections
-            f.step(detect=False)
-        made = acked = pending = 0
-        for b in f.outboxes.values():
-            c = b.counts()
-            made, acked, pending = made + c.made, acked + c.acked, pending + c.pending
-        stored = f.store.list()
-        acked_ids = {r for b in f.outboxes.values() for r in b.acked_r_ids()}
-        lost = (
-            (made - acked - pending) + len(acked_ids - {r.r_id for r in stored}) + f.open_on_gone()
-        )
-        per_detection = len(stored) - len({r.r_id for r in stored})
-        losses = [lo for lo in f.losses if lo.cd_id != BS]
-        detect_s = (
-            None
-            if fired_at is None or not losses
-            else round(min(lo.detected_at_s for lo in losses) - fired_at, 1)
-        )
-        return Row(
-            fault=fault,
-            detect_s=detect_s,
-            recover_s=None
-            if recovered_at is None or fired_at is None
-            else round(recovered_at - fired_at, 1),
-            made=made,
-            acked=acked,
-            in_outboxes=pending,
-            lost=lost,
-            duplicated=per_detection,
-            split=f.split,
-            note=note,
-        )
+        sched = FaultSchedule(specs, clock=f.clock, actions=_actions(f))
+        return _run(f, sched, fault=fault, note=note, interval_s=interval_s, run_s=run_s,
+                    detect_every_s=detect_every_s)  # fmt: skip
     finally:
         f.close()
         shutil.rmtree(tmp, ignore_errors=True)
 
 
-def _inject(
-    fault: str, f: _Fleet, now: float
-) -> tuple[list[tuple[float, Callable[[], None]]], str]:
-    """Fire ``fault`` now; returns the later actions (time, what) and a note."""
-    net = f.fleet.network
-    client = next(
-        (n.cd_id for n in f.fleet.alive() if n.role is Role.CLIENT and not n.is_witness), "cd0"
-    )
-    servers = [c for c in f.cd_ids if c != client and f.live(c)]
-    if fault == "kill_sd":
-        sd = f.sd_ids[0]
-        f.sd_dead.add(sd)
-        f.outboxes[sd].close()  # kill -9: only what is on disk survives
+def _run(
+    f: _Fleet,
+    sched: FaultSchedule,
+    *,
+    fault: str,
+    note: str,
+    interval_s: float,
+    run_s: float,
+    detect_every_s: float,
+    clock: Callable[[], float] | None = None,
+    fault_at: Callable[[], float | None] | None = None,
+) -> Row:
+    """Step the fleet for ``run_s``, firing ``sched``.
 
-        def restart() -> None:
+    ``clock`` and ``fault_at`` (when the fault struck, on ``clock``) time a row on another
+    clock than the fleet's (the store node's: wall s); detection is then the caller's.
+    """
+    now_fn = clock or f.clock.monotonic
+    recovered_at: float | None = None
+    steps = int(run_s / interval_s)
+    every = max(1, int(detect_every_s / interval_s))
+    needs_loss = fault not in ("kill_sd", "kill_bs", "kill_store_node")
+    for k in range(steps):
+        sched.run_due()
+        for at, sd in [r for r in f.restarts if r[0] <= f.clock.monotonic()]:
+            f.restarts.remove((at, sd))
             f.outboxes[sd] = f._open(sd)  # the restarted process reopens its outbox
             f.sd_dead.discard(sd)
+        f.step(detect=k % every == 0)
+        fired = sched.fired
+        if (
+            fired
+            and recovered_at is None
+            and ((not sched.pending() and not f.restarts) or fault == "cut")  # before the heal
+            and (f.losses or not needs_loss)
+            and f.settled()
+        ):
+            recovered_at = now_fn()
+    for _ in range(int(30.0 / interval_s)):  # drain the outboxes without new detections
+        f.step(detect=False)
+    made = acked = pending = 0
+    for b in f.outboxes.values():
+        c = b.counts()
+        made, acked, pending = made + c.made, acked + c.acked, pending + c.pending
+    stored = f.store.list()
+    acked_ids = {r for b in f.outboxes.values() for r in b.acked_r_ids()}
+    lost = (made - acked - pending) + len(acked_ids - {r.r_id for r in stored}) + f.open_on_gone()
+    per_detection = len(stored) - len({r.r_id for r in stored})
+    losses = [lo for lo in f.losses if lo.cd_id != BS]
+    fired_at = sched.fired[0].t_mono_s if sched.fired else None
+    if fault_at is not None:
+        fired_at = fault_at()
+    detect_s = (
+        None
+        if fired_at is None or not losses or fault_at is not None
+        else round(min(lo.detected_at_s for lo in losses) - fired_at, 1)
+    )
+    errors = [x.error for x in sched.fired if x.error]
+    return Row(
+        fault=fault,
+        detect_s=detect_s,
+        recover_s=None
+        if recovered_at is None or fired_at is None
+        else round(recovered_at - fired_at, 1),
+        made=made,
+        acked=acked,
+        in_outboxes=pending,
+        lost=lost,
+        duplicated=per_detection,
+        split=f.split,
+        note=note + (f" (errors: {'; '.join(errors)})" if errors else ""),
+    )
 
-        return [(now + 10.0, restart)], f"{sd} killed, restarted after 10 s"
-    if fault == "kill_cd":
-        net.kill(servers[0])
-        return [], f"{servers[0]} (a server)"
-    if fault == "kill_client":
-        net.kill(client)
-        return [], f"{client} (the client)"
-    if fault == "kill_bs":
-        net.kill(BS)
-        return [], "the witness dies; an odd view keeps its own majority"
-    if fault == "kill_last_cd":
-        order = [client, *servers]
-        net.kill(order[0])
-        later: list[tuple[float, Callable[[], None]]] = [
-            (now + 30.0 * i, functools.partial(net.kill, c)) for i, c in enumerate(order[1:], 1)
-        ]
-        return later, f"{', '.join(order)} killed 30 s apart: the base station ends with all"
-    if fault == "cut":
-        net.partition({client}, {*servers, BS, *f.sd_ids})
-        return [(now + 60.0, net.heal)], f"{client} cut off for 60 s, then healed"
-    if fault in ("battery", "link"):
-        target = servers[0]
-        net.kill(target)
-        f.fleet.nodes[client].link_lost(target)  # its MAVLink link went down with it
-        why = "battery failsafe landing" if fault == "battery" else "MAVLink link lost"
-        return [], f"{target}: {why}, seen by the client's link"
-    raise ValueError(f"unknown fault {fault!r}: one of {', '.join(FAULTS)}")
+
+def _actions(f: _Fleet) -> FaultActions:
+    """The bench's way of carrying out each kind, over the local network of the fleet logic."""
+    net = f.fleet.network
+
+    def client() -> str:
+        return next(
+            (n.cd_id for n in f.fleet.alive() if n.role is Role.CLIENT and not n.is_witness),
+            next((c for c in f.cd_ids if f.live(c)), f.cd_ids[0]),
+        )
+
+    def resolve(target: str) -> str:
+        if target == "client":
+            return client()
+        if target == "server":
+            c = client()
+            live = [x for x in f.cd_ids if x != c and f.live(x)]
+            if not live:
+                raise FaultError("no live heartbeat server is left to resolve 'server'")
+            return live[0]
+        return target
+
+    def kill(drone: str) -> None:
+        if drone in f.outboxes:  # an SD: kill -9, only what is on disk survives
+            f.sd_dead.add(drone)
+            f.outboxes[drone].close()
+            f.restarts.append((f.clock.monotonic() + SD_RESTART_S, drone))
+        else:
+            net.kill(drone)
+
+    def cut(drone: str) -> None:
+        net.partition({drone}, {*f.cd_ids, BS, *f.sd_ids} - {drone})
+
+    def gone_with_its_link(drone: str, *_: Any) -> None:
+        # A battery failsafe landing, or a MAVLink link lost: the drone leaves the fleet, and the
+        # client's link to it says so at once.
+        watcher = client()
+        net.kill(drone)
+        if watcher != drone:
+            f.fleet.nodes[watcher].link_lost(drone)
+
+    return FaultActions(
+        kill=kill,
+        cut=cut,
+        restore=lambda drone: net.heal(),
+        drain_battery=gone_with_its_link,
+        vehicle_fault=gone_with_its_link,
+        resolve=resolve,
+    )
+
+
+def _store_node_row(
+    specs: list[FaultSpec], *, note: str, n_cds: int, n_sds: int, interval_s: float
+) -> Row:
+    """``kill_store_node`` on a throwaway IoTDB 3+3 cluster (see the module docstring)."""
+    tmp = Path(tempfile.mkdtemp(prefix="bench-faults-store-node-"))
+    try:
+        cluster = start_cluster(
+            n_nodes=3,
+            base_dir=tmp / "iotdb",
+            replication=3,
+            port_offset=free_port_offset(3),
+            name="benchfaults",
+            progress=False,
+        )
+    except (IoTDBServerError, OSError) as exc:
+        shutil.rmtree(tmp, ignore_errors=True)
+        return Row("kill_store_node", None, None, 0, 0, 0, 0, 0, 0, f"not run: {exc}")
+    db = f"benchfaults_{int(time.time())}"
+    f = _Fleet(
+        n_cds=n_cds,
+        n_sds=n_sds,
+        dirpath=tmp,
+        interval_s=interval_s,
+        store_uri=f"iotdb:{','.join(cluster.node_urls)}/{db}",
+    )
+    t_kill: list[float] = []
+    detected: list[float] = []
+
+    def stop_datanode(i: int) -> None:
+        cluster.stop_datanode(i)  # SIGKILL
+        t_kill.append(time.monotonic())
+        threading.Thread(target=watch, name="store-node-watch", daemon=True).start()
+
+    def watch() -> None:  # IoTDB's own detector: the killed node is no longer Running
+        while t_kill and not detected:
+            try:
+                rows = cluster.show_cluster()
+            except Exception:
+                rows = []
+            dn = [r for r in rows if r.node_type == "DataNode"]
+            if dn and any(r.status != "Running" for r in dn):
+                detected.append(time.monotonic())
+                return
+            time.sleep(0.5)
+
+    try:
+        sched = FaultSchedule(
+            specs, clock=f.clock, actions=FaultActions(stop_datanode=stop_datanode)
+        )
+        t0 = time.monotonic()
+        row = _run(f, sched, fault="kill_store_node", note=note, interval_s=interval_s,
+                   run_s=120.0, detect_every_s=4.0, clock=time.monotonic,
+                   fault_at=lambda: t_kill[0] if t_kill else None)  # fmt: skip
+        deadline = time.monotonic() + 60.0
+        while t_kill and not detected and time.monotonic() < deadline:
+            time.sleep(0.5)
+        # recover_s (from _run): every outbox empty again, its rows written through the two
+        # surviving replicas; lost (from _run) reads every acknowledged row back.
+        if t_kill:
+            row.detect_s = round(detected[0] - t_kill[0], 1) if detected else None
+        row.note += f"; {time.monotonic() - t0:.0f} s wall in all"
+        return row
+    finally:
+        f.close()
+        cluster.stop()
+        shutil.rmtree(tmp, ignore_errors=True)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -311,29 +446,48 @@ def run(args: argparse.Namespace) -> int:
     rows: list[Row] = []
     for name in tqdm(faults, desc="faults", unit="fault", disable=args.json):
         rows.append(run_fault(name, n_cds=args.cds, n_sds=args.sds))
-    rows.append(
-        Row(
-            "kill_store_node",
-            None,
-            None,
-            0,
-            0,
-            0,
-            0,
-            0,
-            0,
-            "needs the IoTDB cluster: emulate --scenario DN",
-        )
-    )
+    if args.plot:
+        print(f"plot: {plot_rows(rows, Path(args.plot))}", file=sys.stderr)
     if args.json:
         print(json.dumps([asdict(r) for r in rows], indent=1))
         return 0
     print(
-        f"{args.cds} CDs + the base station (witness), {args.sds} SDs with outboxes, SQLite store; "
-        "heartbeat 2 s x 3 misses; times in fleet seconds (virtual clock)"
+        f"{args.cds} CDs + the base station (witness), {args.sds} SDs with outboxes, SQLite store "
+        "(kill_store_node: IoTDB 3+3, wall s); heartbeat 2 s x 3 misses; times in fleet seconds "
+        "(virtual clock)"
     )
     print(_table(rows))
     return 0
+
+
+def plot_rows(rows: list[Row], path: Path) -> Path:
+    """Detection and recovery time per fault, lost and duplicated written on the bars (PNG)."""
+    # deferred: loads PIL, matplotlib only when needed
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [r.fault for r in rows]
+    det = np.array([np.nan if r.detect_s is None else r.detect_s for r in rows])
+    rec = np.array([np.nan if r.recover_s is None else r.recover_s for r in rows])
+    x = np.arange(len(rows))
+    fig, ax = plt.subplots(figsize=(9, 4))
+    ax.bar(x - 0.2, det, 0.4, label="detected after (s)")
+    ax.bar(x + 0.2, rec, 0.4, label="recovered after (s)")
+    for i, r in enumerate(rows):
+        top = np.nanmax([det[i], rec[i], 0.0])
+        ax.text(i, top + 1, f"lost {r.lost}\ndup {r.duplicated}", ha="center", fontsize=7)
+    ax.set_ylim(0, float(np.nanmax([*det, *rec, 1.0])) * 1.35 + 2.0)
+    ax.set_xticks(x, names, rotation=30, ha="right")
+    ax.set_ylabel("seconds (fleet; kill_store_node: wall)")
+    ax.set_title("aeroresq bench faults: detection and recovery per fault")
+    ax.legend()
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
 
 
 def _table(rows: list[Row]) -> str:
@@ -383,4 +537,5 @@ def register(subparsers: Any) -> None:
     p.add_argument("--cds", type=positive_int, default=3, help="coordinators (default 3)")
     p.add_argument("--sds", type=positive_int, default=6, help="service drones (default 6)")
     p.add_argument("--json", action="store_true", help="print the rows as JSON")
+    p.add_argument("--plot", default=None, metavar="PNG", help="also draw the rows to this PNG")
     p.set_defaults(func=run)

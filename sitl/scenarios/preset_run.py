@@ -6,7 +6,7 @@ with the paper's timing (30 s, 3 misses), SD detections arriving as requests int
 real ``RequestStore`` (SQLite, or the IoTDB cluster) at the paper's rate (one frame
 every 2 s per SD, person probability falling 0.8 → 0.2), each to a live CD — a dead
 CD's share goes to the others, so requests during a failover are queued and served.
-The preset's faults fire through :func:`~sitl.scenarios.faults.schedule_faults`;
+The preset's faults fire through :func:`~sitl.fault_schedule.schedule_faults`;
 each loss is recovered by the (new) client with
 :func:`~companion.fleet.recovery.recover_lost_cd`, and the base station's hover
 replan is computed for the survivors. The output is the emulation report's
@@ -36,7 +36,8 @@ from companion.fleet.membership import CdLoss
 from companion.fleet.recovery import OPEN_STATUSES, RecoveryService
 from companion.store.base import RequestStatus, RequestStore
 from missions.clock import VirtualClock
-from sitl.scenarios.faults import FaultActions, preset, schedule_faults
+from sitl.fault_schedule import FaultActions, schedule_faults
+from sitl.scenarios.faults import preset
 
 PAPER_CONFIG = HeartbeatConfig(interval_s=30.0, miss_count=3)
 
@@ -257,6 +258,7 @@ def _getter(loads: dict[str, float], cd: str) -> Any:
 def _hover_maps(
     *, fire: str, cds: Sequence[str], losses: Sequence[CdLoss], out_dir: Path, name: str, seed: int
 ) -> list[str]:
+    # deferred: loads PIL, matplotlib, scipy, ... only when needed
     from groundstation.planning.replan import reassign_hover_points, replace_hover_points
     from missions.fires import load_fire
     from sitl.scenarios.plots import plot_hover_map

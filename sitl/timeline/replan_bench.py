@@ -54,6 +54,7 @@ from companion.store.sqlite import SQLiteRequestStore
 from missions.cliutil import any_int, finite_float
 from missions.clock import VirtualClock
 from missions.errors import InputError
+from missions.fires import PST, fire_versions, safe_zones_path
 from missions.perimeter import Perimeter
 
 INSIDE_EVERY = 1  # tracker rounds between checks of who is inside the fire
@@ -117,6 +118,7 @@ def register(subparsers: Any) -> None:
 
 
 def _groundmap_path(fire: str) -> Path:
+    # deferred: loads networkx only when needed
     from groundstation.groundmap import ensure_groundmap
 
     return Path(ensure_groundmap(fire, progress=False))
@@ -341,9 +343,11 @@ def summarize(r: RunResult) -> dict[str, Any]:
 
 
 def _frames(gm: GroundMap, runs: list[RunResult], out: Path) -> list[str]:
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib
 
     matplotlib.use("Agg")
+    # deferred: loads PIL, matplotlib only when needed
     import matplotlib.pyplot as plt
     from matplotlib.collections import LineCollection
     from PIL import Image
@@ -409,8 +413,6 @@ def _frames(gm: GroundMap, runs: list[RunResult], out: Path) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from missions.fires import PST, fire_versions, safe_zones_path
-
     progress = not args.json
     versions = [v for v in fire_versions(args.fire) if v.time_utc is not None]
     if len(versions) < 2:

@@ -17,6 +17,7 @@ from missions.fires import resolve_perimeter
 from sitl.emulate.bench import register as register_bench
 from sitl.emulate.cli import config_from_args
 from sitl.emulate.cli import register as register_emulate
+from sitl.emulate.monitor import drain
 from sitl.emulate.run import EmulateConfig, Emulation
 from sitl.scenarios.faults import PRESETS
 
@@ -132,7 +133,7 @@ def test_the_drain_waits_for_buffered_writes_then_reports_its_time(
     fleet = Fleet(tmp_path / "em", {"cd0": 0, "cd1": 7})
     try:
         threading.Timer(1.5, lambda: fleet.buffered.update(cd1=0)).start()  # the store came back
-        d = fleet.emu._drain(["cd0", "cd1"], timeout_s=20.0)
+        d = drain(fleet.emu, ["cd0", "cd1"], timeout_s=20.0)
     finally:
         fleet.close()
     assert d["complete"] and d["buffered_left"] == 0 and 1.5 <= d["wall_s"] < 20.0
@@ -143,7 +144,7 @@ def test_the_drain_waits_for_buffered_writes_then_reports_its_time(
 def test_the_drain_gives_up_after_its_bound_and_says_what_is_left(tmp_path: Path) -> None:
     fleet = Fleet(tmp_path / "em", {"cd0": 3, "cd1": 0})
     try:
-        d = fleet.emu._drain(["cd0", "cd1"], timeout_s=1.0)
+        d = drain(fleet.emu, ["cd0", "cd1"], timeout_s=1.0)
     finally:
         fleet.close()
     assert not d["complete"] and d["buffered_left"] == 3 and d["by_cd"]["cd0"]["buffered"] == 3
@@ -158,7 +159,7 @@ def test_the_drain_does_not_wait_on_the_queue_of_an_evicted_cd(tmp_path: Path) -
         extra={"cd1": {"fleet_role": "evicted", "active_q": 4, "idle": False}},
     )
     try:
-        d = fleet.emu._drain(["cd0", "cd1"], timeout_s=10.0)
+        d = drain(fleet.emu, ["cd0", "cd1"], timeout_s=10.0)
     finally:
         fleet.close()
     assert d["complete"] and d["wall_s"] < 10.0

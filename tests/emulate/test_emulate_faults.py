@@ -15,7 +15,7 @@ import pytest
 from missions.errors import AeroResQError
 from sitl.emulate.fault_run import sd_groups
 from sitl.emulate.run import EmulateConfig, run_emulation
-from sitl.scenarios.faults import parse_scenario_faults
+from sitl.fault_spec import parse_faults
 
 
 def test_sd_groups_give_each_targeted_sd_its_own_process() -> None:
@@ -27,7 +27,7 @@ def test_sd_groups_give_each_targeted_sd_its_own_process() -> None:
 
 def test_a_bad_fault_spec_is_a_typed_error_naming_it() -> None:
     with pytest.raises(AeroResQError, match="explode"):
-        parse_scenario_faults(["explode:cd0@10"])
+        parse_faults(["explode:cd0@10"])
 
 
 @pytest.mark.slow

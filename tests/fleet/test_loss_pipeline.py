@@ -16,7 +16,8 @@ from companion.fleet.membership import CdLoss
 from companion.fleet.runtime import FleetMember
 from companion.store.sqlite import SQLiteRequestStore
 from groundstation.basestation.service import BaseStationService
-from groundstation.planning.planner import FleetPlan, plan_fleet
+from groundstation.planning.fleet_plan import FleetPlan
+from groundstation.planning.planner import plan_fleet
 from groundstation.replan import LossResponder, SdReplan, survey_waypoints
 from missions.clock import SystemClock
 from missions.fires import load_fire

@@ -9,22 +9,15 @@ from pathlib import Path
 import pytest
 
 from missions.clock import VirtualClock
-from sitl.fault_spec import FaultError, FaultKind
-from sitl.scenarios.faults import (
-    PRESETS,
-    FaultActions,
-    ScenarioFault,
-    parse_scenario_faults,
-    schedule_faults,
-)
+from sitl.fault_schedule import FaultActions, schedule_faults
+from sitl.fault_spec import FaultError, FaultKind, FaultSpec, parse_faults
+from sitl.scenarios.faults import PRESETS
 from sitl.scenarios.netcut import CutFabric
 from sitl.scenarios.plots import plot_hover_map, plot_repartition_map
 
 
 def test_specs_parse_and_combine_in_time_order() -> None:
-    fs = parse_scenario_faults(
-        ["cut:cd3@240+120,datanode:1@100", "battery:sd5@300", "kill:client@50"]
-    )
+    fs = parse_faults(["cut:cd3@240+120,datanode:1@100", "battery:sd5@300", "kill:client@50"])
     assert [(f.kind, f.target, f.at_s, f.duration_s) for f in fs] == [
         ("kill", "client", 50.0, None),
         ("datanode", "1", 100.0, None),
@@ -32,9 +25,9 @@ def test_specs_parse_and_combine_in_time_order() -> None:
         ("battery", "sd5", 300.0, None),
     ]
     assert str(fs[2]) == "cut:cd3@240+120"
-    assert fs[2].vehicle_spec("cd3").kind is FaultKind.LINK  # type: ignore[union-attr]
-    assert fs[1].vehicle_spec("1") is None
-    lat = ScenarioFault.parse("latency:cd1@50+30=250")
+    assert fs[2].for_vehicle("cd3").kind is FaultKind.LINK  # type: ignore[union-attr]
+    assert fs[1].for_vehicle("1") is None
+    lat = FaultSpec.parse("latency:cd1@50+30=250")
     assert lat.params == {"ms": 250.0}
 
 
@@ -51,7 +44,7 @@ def test_specs_parse_and_combine_in_time_order() -> None:
 )
 def test_bad_specs_say_what_is_wrong(text: str, needle: str) -> None:
     with pytest.raises(FaultError, match=needle):
-        ScenarioFault.parse(text)
+        FaultSpec.parse(text)
 
 
 def test_presets_match_the_paper() -> None:

@@ -11,7 +11,8 @@ from typing import Any
 
 import pytest
 
-from groundstation.planning.planner import FleetPlan, plan_fleet
+from groundstation.planning.fleet_plan import FleetPlan
+from groundstation.planning.planner import plan_fleet
 from groundstation.planning.replan import unsurveyed_from_plan
 from groundstation.replan import (
     CoverageError,

@@ -61,3 +61,43 @@ def test_runtime_params_checked() -> None:
         check_params(FaultKind.LINK, {"pct": 5})
     with pytest.raises(FaultError, match="needs ms"):
         check_params(FaultKind.LATENCY, {})
+
+
+def test_one_grammar_for_fleet_kinds_too() -> None:
+    cut = FaultSpec.parse("cut:cd3@240+120")
+    assert cut.kind is FaultKind.CUT and cut.end_s == 360.0
+    radio = cut.for_vehicle("cd3")
+    assert radio is not None and radio.kind is FaultKind.LINK and radio.duration_s == 120.0
+    dn = FaultSpec.parse("datanode:1@300")
+    assert dn.for_vehicle("1") is None
+    drain = FaultSpec.parse("drain:sd12@360=30")
+    assert drain.params == {"remaining_pct": 30.0} and str(drain) == "drain:sd12@360=30"
+    for bad, words in (
+        ("datanode:cdx@30", "node index"),
+        ("drain:sd1@30", "needs a value"),
+        ("drain:sd1@30+5=20", "permanent"),
+        ("battery:sd1@30+5", "permanent"),
+    ):
+        with pytest.raises(FaultError, match=words):
+            FaultSpec.parse(bad)
+
+
+def test_the_sitl_fleet_schedules_through_the_one_scheduler_and_refuses_fleet_kinds() -> None:
+    from missions.clock import VirtualClock
+    from sitl.vehicle.vehicle_host import SitlFleet
+
+    clock = VirtualClock()
+    fleet = SitlFleet(instances=2, base_port=0, clock=clock)
+    fleet.start()
+    try:
+        with pytest.raises(FaultError, match="cannot inject 'cut'"):
+            fleet.schedule(FaultSpec.parse("cut:sd1@5+5"))
+        fleet.schedule(FaultSpec.parse("drain:sd1@5=30"))
+        fleet.inject(0, "link", duration_s=10.0)
+        assert not fleet.states()[0].link_up
+        fleet.step(6.0)
+        assert abs(fleet.states()[1].battery_remaining_pct - 30.0) < 1.0
+        fleet.step(5.0)
+        assert fleet.states()[0].link_up  # cleared by the scheduler after its 10 s
+    finally:
+        fleet.stop()
