@@ -11,13 +11,8 @@ from typing import Any
 from tqdm import tqdm
 
 from groundstation.planning.feasibility import feasibility_table, format_table
-from groundstation.planning.planner import (
-    DEFAULT_CD_ALT_M,
-    DEFAULT_SD_ALT_M,
-    FleetPlan,
-    fleet_counts,
-    plan_fleet,
-)
+from groundstation.planning.fleet_plan import DEFAULT_CD_ALT_M, DEFAULT_SD_ALT_M, FleetPlan
+from groundstation.planning.planner import fleet_counts, plan_fleet
 from missions.cliutil import (
     add_fire_args,
     non_negative_float,
@@ -113,6 +108,7 @@ def register(subparsers: Any) -> None:
 
 def _write(plan: FleetPlan, out: Path, *, geometry: Any) -> list[Path]:
     """Write the plan folder atomically with its manifest (:mod:`missions.planfolder`)."""
+    # deferred: loads PIL, matplotlib only when needed
     from groundstation.planning.mapplot import plot_plan
 
     drones = [s.drone_id for s in plan.sd] + [c.drone_id for c in plan.cd]

@@ -5,12 +5,16 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from groundstation.livemap.app import add_map_args, map_config
 from missions.cliutil import add_fire_args, any_int, finite_float, positive_float
+from missions.errors import InputError
 
 
 def _serve(args: argparse.Namespace) -> int:
+    # deferred: loads cryptography, grpc, scipy, ... only when needed
     from groundstation.basestation.server import ServeConfig, serve
-    from groundstation.livemap.app import map_config
+
+    # deferred: loads shapely only when needed
     from missions.fires import resolve_perimeter
 
     perimeter = None
@@ -32,8 +36,8 @@ def _serve(args: argparse.Namespace) -> int:
 
 
 def _fallback(args: argparse.Namespace) -> Any:
+    # deferred: loads grpc, scipy, shapely only when needed
     from groundstation.basestation.fallback import FallbackConfig
-    from missions.errors import InputError
 
     given = [args.store, args.groundmap, args.safe_zones]
     if not any(given):
@@ -75,7 +79,6 @@ def register(subparsers: Any) -> None:
         metavar="HOST:PORT",
         help="also serve the operator's live map (loopback; elsewhere needs --token or --mtls)",
     )
-    from groundstation.livemap.app import add_map_args
 
     add_map_args(p)
     g = p.add_argument_group(

@@ -21,7 +21,9 @@ PERSON = (39.7596, -121.6219)  # inside the 2 km graph
 class _Parked:
     """A drone on the ground without a fix: the outbox does not need one to resend."""
 
-    def fly(self, items: Sequence[MissionItem], *, speed_mps: float) -> None: ...
+    def fly(
+        self, items: Sequence[MissionItem], *, speed_mps: float, preloaded: bool = False
+    ) -> None: ...
 
     def telemetry(self) -> Telemetry | None:
         return None

@@ -238,7 +238,7 @@ class RecordingFlight:
     def __init__(self) -> None:
         self.flown: list[tuple[list[Any], float]] = []
 
-    def fly(self, items: Any, *, speed_mps: float) -> None:
+    def fly(self, items: Any, *, speed_mps: float, preloaded: bool = False) -> None:
         self.flown.append((list(items), speed_mps))
 
     def telemetry(self) -> Any:

@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 from shapely.geometry import Polygon
 
-from companion.escape import GroundMapError, load_groundmap
+from companion.escape import load_groundmap
 from groundstation.cli import main
 from groundstation.groundmap import (
     PARADISE_2KM,
@@ -27,6 +27,7 @@ from groundstation.groundmap.elevation import DemElevation, ElevationError, clim
 from missions.errors import InputError, MissingDataError
 from missions.fires import fire_info, load_fire
 from missions.geodesy import haversine_m_vec
+from missions.groundmap_artifact import GroundMapError
 from missions.perimeter import Perimeter, as_multipolygon
 
 

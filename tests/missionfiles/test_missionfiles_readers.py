@@ -14,7 +14,7 @@ import pytest
 from pymavlink import mavutil, mavwp
 
 from groundstation.planning import FleetPlan
-from missions.missionfiles import _file_frame
+from missions.missionfiles.fields import file_frame
 
 
 def test_pymavlink_mavwp_loads_our_waypoints(kenneth_plan: FleetPlan, written: Path) -> None:
@@ -27,7 +27,7 @@ def test_pymavlink_mavwp_loads_our_waypoints(kenneth_plan: FleetPlan, written: P
             assert (w.seq, w.command, w.frame, w.current, w.autocontinue) == (
                 it.seq,
                 it.command,
-                _file_frame(it.frame),
+                file_frame(it.frame),
                 it.current,
                 it.autocontinue,
             )
