@@ -1,14 +1,20 @@
-"""One simulated ArduCopter: MAVLink behaviour, modes, missions, flight and battery.
+"""One simulated ArduCopter: its state, modes, arming, faults and the simulation loop.
 
 The vehicle knows nothing about sockets. The fleet loop feeds it decoded
 messages (:meth:`Vehicle.handle`) with the channel they came on, steps it on
 the injected clock (:meth:`Vehicle.update`), and drains :attr:`Vehicle.outbox`,
 a list of ``(channel or None, frame bytes)``; ``None`` means every channel.
 
-Behaviour follows a real ArduCopter V4.8.0-dev (``../shared/notes/arducopter.md``
-and the trace in ``../shared/data/mavlink``): HEARTBEAT type 2 / autopilot 3
-with ArduCopter's base_mode bits, STABILIZE at boot, streams only as asked
-(REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL, ``MAVn_*``), arming refused until
+Each of its other jobs has its own module: :mod:`~sitl.vehicle.handlers` (MAVLink
+input and commands), :mod:`~sitl.vehicle.mission_exec` (AUTO),
+:mod:`~sitl.vehicle.navigation` (how it moves), :mod:`~sitl.vehicle.failsafes`
+(battery and EKF), :mod:`~sitl.vehicle.telemetry` (when streams are due) and
+:mod:`~sitl.vehicle.streams` (their encoders).
+
+Behaviour follows a real ArduCopter V4.8.0-dev, held to recorded traces by
+``tests/sitl/test_sitl_conformance.py`` (see ``sitl/vehicle/README.md``): HEARTBEAT
+type 2 / autopilot 3 with ArduCopter's base_mode bits, STABILIZE at boot, streams only
+as asked (REQUEST_DATA_STREAM, SET_MESSAGE_INTERVAL, ``MAVn_*``), arming refused until
 the simulated EKF uses GPS, takeoff only in GUIDED, COMMAND_ACK for commands
 but none for the SET_MODE message, MISSION_CURRENT / MISSION_ITEM_REACHED and
 "Reached command #N" as it flies.
@@ -18,21 +24,20 @@ from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
-from missions.energy import Airframe
 from missions.geodesy import LocalENU
-from missions.items import MissionItem, MissionType
+from missions.items import MissionItem
 from missions.mavlink.signing import signing_timestamp
 from sitl.fault_spec import FaultKind
-from sitl.vehicle import handlers, streams
+from sitl.vehicle import failsafes, handlers, navigation, streams, telemetry
 from sitl.vehicle import mission_exec as mexec
 from sitl.vehicle import params as vparams
-from sitl.vehicle.battery import BatteryModel, Thresholds
-from sitl.vehicle.kinematics import Kin, Limits, step_towards
+from sitl.vehicle.battery import BatteryModel
+from sitl.vehicle.config import VehicleConfig
 from sitl.vehicle.missionserver import MissionServer
 from sitl.vehicle.modes import (
     ACCEPTED,
@@ -43,78 +48,18 @@ from sitl.vehicle.modes import (
     LAND,
     MISSION_STATE_NONE,
     MODE_NAMES,
-    NAV_LOITER_TIME,
-    NAV_SPLINE_WAYPOINT,
     NAV_TAKEOFF,
-    NAV_WAYPOINT,
     RTL,
     STABILIZE,
 )
 
+__all__ = ["Vehicle", "VehicleConfig", "VehicleState"]
+
 L = mavlink2
 log = logging.getLogger(__name__)
 
-TAKEOFF_DONE_M = 1.0  # ArduCopter completes a takeoff within ~1 m of the target altitude
 MAX_SUBSTEP_S = 0.1  # also the finest stream sampling after a slow tick (10 Hz simulated)
 BACKFILL_S = 2.0  # after a slow tick, streams are sampled over at most this much simulated time
-PARAMS_PER_UPDATE = 40
-
-
-@dataclass(frozen=True)
-class VehicleConfig:
-    """How one simulated vehicle is set up.
-
-    Parameters
-    ----------
-    sysid
-        MAVLink system id (``SYSID_THISMAV``).
-    home
-        ``(lat_deg, lon_deg)`` where it boots and where home is set.
-    home_alt_m
-        Home altitude above mean sea level.
-    airframe
-        Power and battery model (the planner's :class:`missions.energy.Airframe`).
-    cells
-        Battery cells in series (voltage and ``BATT_*`` thresholds follow).
-    cruise_speed_mps
-        ``WPNAV_SPEED``; ``None`` takes the airframe's cruise speed, so the
-        SITL flies at the speed the planner assumed.
-    ekf_settle_s
-        Simulated seconds after boot until the EKF uses GPS and arming is allowed
-        (home is set at half of it). A real ArduCopter SITL takes about 30 s.
-    stream_hz
-        Default of the ``MAV1_*`` stream-rate parameters. 0 as on ArduCopter 4.8:
-        a client that asks for nothing gets only HEARTBEAT.
-    capacity
-        Most items each plan type may hold.
-    seed
-        Seed for packet loss.
-    signing_key
-        32-byte MAVLink 2 signing key: the vehicle signs what it sends and drops
-        unsigned or wrongly signed input (RADIO_STATUS excepted, as ArduPilot).
-    """
-
-    sysid: int = 1
-    home: tuple[float, float] = (39.7596, -121.6219)
-    home_alt_m: float = 100.0
-    airframe: Airframe = field(default_factory=Airframe)
-    cells: int = 12
-    cruise_speed_mps: float | None = None
-    ekf_settle_s: float = 30.0
-    stream_hz: float = 0.0
-    capacity: dict[MissionType, int] = field(
-        default_factory=lambda: {
-            MissionType.MISSION: 5000,
-            MissionType.FENCE: 256,
-            MissionType.RALLY: 50,
-        }
-    )
-    seed: int = 0
-    signing_key: bytes | None = None
-
-    def __post_init__(self) -> None:
-        if self.signing_key is not None and len(self.signing_key) != 32:
-            raise ValueError(f"signing_key must be 32 bytes, got {len(self.signing_key)}")
 
 
 @dataclass(frozen=True)
@@ -239,8 +184,8 @@ class Vehicle:
         self._hb_next = t0_s
         self._prearm_next = t0_s + 30.0
         for group in vparams.STREAM_PARAMS:
-            self._set_group_rate(
-                vparams.STREAM_PARAMS[group], self.params[f"MAV1_{group}"].value, t0_s
+            telemetry.set_group_rate(
+                self, vparams.STREAM_PARAMS[group], self.params[f"MAV1_{group}"].value, t0_s
             )
         self._m_att: Any = None
         self._m_gpi: Any = None
@@ -410,25 +355,6 @@ class Vehicle:
             if t in (L.MAVLINK_MSG_ID_COMMAND_LONG, L.MAVLINK_MSG_ID_COMMAND_INT):
                 self._ack(int(msg.command), FAILED, msg, chan)
 
-    def _set_group_rate(self, group: int, rate_hz: float, now: float) -> None:
-        for mid in streams.STREAM_GROUPS.get(group, ()):
-            self._set_interval(mid, 1.0 / rate_hz if rate_hz > 0 else 0.0, now)
-
-    def _set_interval(self, msgid: int, interval_s: float, now: float) -> None:
-        if interval_s <= 0:
-            self._interval.pop(msgid, None)
-            self._next_due.pop(msgid, None)
-        else:
-            self._interval[msgid] = interval_s
-            self._next_due[msgid] = now
-            self._earliest_due = min(self._earliest_due, now)
-
-    def _param_value(self, i: int) -> Any:
-        p = self.param_list[i]
-        return self.mav.param_value_encode(
-            p.name.encode(), float(p.value), p.ptype, len(self.param_list), i
-        )
-
     # ------------------------------------------------------------------ commands
 
     def arming_failure(self) -> str | None:
@@ -488,14 +414,13 @@ class Vehicle:
         elif mode == LAND:
             self._rtl_phase = "land"
         else:
-            self._hold_here()
+            self.hold_here()
         return ACCEPTED
 
-    def _hold_here(self) -> None:
+    def hold_here(self) -> None:
+        """Stop at the current position (nothing to hold while landed)."""
         self._target = None if self.landed else (self.e, self.n, self.u)
         self._stop_at_target = True
-
-    # ------------------------------------------------------------------ missions
 
     # ------------------------------------------------------------------ simulation
     def update(self, now: float) -> None:
@@ -523,9 +448,9 @@ class Vehicle:
                 t += h
                 self._step(h, t)
                 if t >= sample_from:
-                    self._emit_streams(t)
+                    telemetry.emit_streams(self, t)
         else:
-            self._emit_streams(now)
+            telemetry.emit_streams(self, now)
         self.t_last = now
         self.missions.update(now)
 
@@ -549,21 +474,11 @@ class Vehicle:
 
     def _step(self, dt: float, now: float) -> None:
         self._boot_events(now)
-        if (
-            self._gps_lost_t is not None
-            and self.armed
-            and not self.landed
-            and self.mode in GPS_MODES
-            and now - self._gps_lost_t >= 1.0
-        ):
-            self.statustext("EKF variance", 2)
-            self.statustext("EKF Failsafe: changed to LAND Mode", 2)
-            self.mode = LAND
-            self._rtl_phase = "land"
+        failsafes.gps_failsafe(self, now)
         if self.armed and not self.landed:
-            self._navigate(dt, now)
+            navigation.navigate(self, dt, now)
         elif self.armed and self.landed:
-            self._ve_vn_zero()
+            navigation.stop_moving(self)
             if self.mode == AUTO and self._nav is not None and self._nav.command == NAV_TAKEOFF:
                 self.landed = False  # armed in AUTO (AUTO_OPTIONS) with a takeoff pending
                 return
@@ -573,179 +488,4 @@ class Vehicle:
                 delay = self.params["DISARM_DELAY"].value
                 if delay > 0 and now - since >= delay:
                     self.disarm()
-        self._battery(dt, now)
-
-    def _ve_vn_zero(self) -> None:
-        self.ve = self.vn = self.vu = 0.0
-
-    def _navigate(self, dt: float, now: float) -> None:
-        wpnav_dn = self.params["WPNAV_SPEED_DN"].value / 100.0
-        land_speed = self.params["LAND_SPEED"].value / 100.0
-        land_alt_low = self.params["LAND_ALT_LOW"].value / 100.0
-        phase = self._rtl_phase
-        if phase is not None:
-            self._rtl_step(dt, now, wpnav_dn, land_speed, land_alt_low)
-            return
-        tgt = self._target or (self.e, self.n, self.u)
-        speed = self._speed_mps
-        dist_h, dz = self._move_towards(tgt, speed, dt, stop=self._stop_at_target)
-        radius = self.params["WPNAV_RADIUS"].value / 100.0
-        if self.mode == GUIDED and self._takeoff_alt is not None and abs(dz) < TAKEOFF_DONE_M:
-            self._takeoff_alt = None
-        if self.mode == AUTO and self._nav is not None:
-            it = self._nav
-            if it.command == NAV_TAKEOFF:
-                if abs(dz) < TAKEOFF_DONE_M:
-                    mexec.nav_complete(self, now)
-            elif (
-                it.command in (NAV_WAYPOINT, NAV_SPLINE_WAYPOINT, NAV_LOITER_TIME)
-                and dist_h <= radius
-                and abs(dz) <= 1.0
-            ):
-                if self._nav_reached_t is None:
-                    self._nav_reached_t = now
-                if now - self._nav_reached_t >= max(0.0, it.param1):
-                    mexec.nav_complete(self, now)
-            # LOITER_UNLIM holds at its point forever
-
-    def _rtl_step(
-        self, dt: float, now: float, wpnav_dn: float, land_speed: float, low: float
-    ) -> None:
-        rtl_alt = self.params["RTL_ALT"].value / 100.0
-        he, hn = self.home_enu
-        rtl_speed = self.params["RTL_SPEED"].value / 100.0 or self.wpnav_speed_mps
-        if self._rtl_phase == "climb":
-            target_alt = max(self.u, rtl_alt)
-            self._rtl_alt = target_alt
-            self._rtl_phase = "return"
-        if self._rtl_phase == "return":
-            dist_h, dz = self._move_towards(
-                (he, hn, self._rtl_alt), rtl_speed, dt, stop=True, climb_first=True
-            )
-            if dist_h <= 1.0 and abs(dz) <= 1.0:
-                self._rtl_phase = "loiter"
-                self._rtl_loiter_until = now + self.params["RTL_LOIT_TIME"].value / 1000.0
-        elif self._rtl_phase == "loiter":
-            self._move_towards((he, hn, self._rtl_alt), rtl_speed, dt, stop=True)
-            if now >= self._rtl_loiter_until:
-                self._rtl_phase = "land"
-        elif self._rtl_phase == "land_goto":
-            tgt = self._target or (self.e, self.n, self.u)
-            dist_h, _ = self._move_towards(tgt, self._speed_mps, dt, stop=True)
-            if dist_h <= 1.0:
-                self._rtl_phase = "land"
-        elif self._rtl_phase == "land":
-            vz = -(wpnav_dn if self.u > low else land_speed)
-            self.ve *= max(0.0, 1.0 - 2.0 * dt)
-            self.vn *= max(0.0, 1.0 - 2.0 * dt)
-            self.e += self.ve * dt
-            self.n += self.vn * dt
-            self.vu = vz
-            self.u += vz * dt
-            if self.u <= 0.0:
-                self._touchdown(now)
-
-    def _touchdown(self, now: float) -> None:
-        self.u = 0.0
-        self._ve_vn_zero()
-        self.landed = True
-        self._rtl_phase = None
-        self._target = None
-        if self.mode == AUTO and self._nav is not None:
-            mexec.nav_complete(self, now)
-        self.disarm()
-
-    def _move_towards(
-        self,
-        tgt: tuple[float, float, float],
-        speed: float,
-        dt: float,
-        *,
-        stop: bool,
-        climb_first: bool = False,
-    ) -> tuple[float, float]:
-        """One kinematic step (:func:`~sitl.vehicle.kinematics.step_towards`) applied to
-        this vehicle; returns the horizontal distance and height still to go."""
-        s = step_towards(
-            Kin(self.e, self.n, self.u, self.ve, self.vn, self.vu, self.yaw_deg),
-            tgt,
-            speed_mps=speed,
-            dt_s=dt,
-            limits=Limits(
-                accel_mps2=self.params["WPNAV_ACCEL"].value / 100.0,
-                up_mps=self.params["WPNAV_SPEED_UP"].value / 100.0,
-                dn_mps=self.params["WPNAV_SPEED_DN"].value / 100.0,
-            ),
-            stop=stop,
-            climb_first=climb_first,
-        )
-        self.e, self.n, self.u = s.e, s.n, s.u
-        self.ve, self.vn, self.vu, self.yaw_deg = s.ve, s.vn, s.vu, s.yaw_deg
-        return math.hypot(tgt[0] - s.e, tgt[1] - s.n), tgt[2] - s.u
-
-    def _battery(self, dt: float, now: float) -> None:
-        if self.armed:
-            if self.landed:
-                p = 0.1 * self.airframe.hover_power_w
-            else:
-                p = self.airframe.power_w(speed_mps=math.hypot(self.ve, self.vn), climb_mps=self.vu)
-        else:
-            p = 0.0
-        prm = self.params
-        th = Thresholds(
-            capacity_mah=prm["BATT_CAPACITY"].value,
-            low_mah=prm["BATT_LOW_MAH"].value,
-            crt_mah=prm["BATT_CRT_MAH"].value,
-            low_volt=prm["BATT_LOW_VOLT"].value,
-            crt_volt=prm["BATT_CRT_VOLT"].value,
-            low_timer_s=prm["BATT_LOW_TIMER"].value,
-        )
-        for level in self.battery.step(power_w=p, dt_s=dt, now_s=now, th=th):
-            self._battery_failsafe(level, self.voltage_v(), now)
-
-    def _battery_failsafe(self, level: str, v: float, now: float) -> None:
-        self.statustext(f"Battery 1 is {level} {v:.2f}V used {self.used_mah:.0f} mAh", 2)
-        act = int(self.params["BATT_FS_LOW_ACT" if level == "low" else "BATT_FS_CRT_ACT"].value)
-        if not self.armed:
-            return
-        if self.landed:
-            self.disarm()
-            return
-        if act == 2 and self.mode not in (RTL, LAND):
-            self.set_mode(RTL, now)
-        elif act == 1 and self.mode != LAND:
-            self.set_mode(LAND, now)
-
-    # ------------------------------------------------------------------ telemetry
-    def _emit_streams(self, now: float) -> None:
-        if now >= self._hb_next:
-            self._hb_next = max(self._hb_next + 1.0, now - 1.0)
-            self.send(streams.heartbeat(self, now))
-        if now >= self._earliest_due:
-            earliest = math.inf
-            # ArduPilot slows streams 4x while it sends parameters or requests mission items
-            slow = 4.0 if (self._param_queue or self.missions.store.uploads) else 1.0
-            for mid, iv in self._interval.items():
-                iv *= slow
-                due = self._next_due[mid]
-                if now >= due:
-                    k = 0
-                    while now >= due and k < 4:  # catch up a little after a slow tick, never burst
-                        self.send(streams.BUILDERS[mid](self, now))
-                        due += iv
-                        k += 1
-                    if now >= due:
-                        due = now + iv
-                    self._next_due[mid] = due
-                earliest = min(earliest, due)
-            self._earliest_due = earliest
-        if self._param_queue:
-            batch, self._param_queue = (
-                self._param_queue[:PARAMS_PER_UPDATE],
-                self._param_queue[PARAMS_PER_UPDATE:],
-            )
-            for chan, i in batch:
-                self.send(self._param_value(i), chan)
-
-
-UNSIGNED_OK = frozenset({L.MAVLINK_MSG_ID_RADIO_STATUS})
+        failsafes.battery_step(self, dt, now)

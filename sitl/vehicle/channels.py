@@ -13,8 +13,9 @@ from typing import Any
 from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from missions.mavlink.signing import signing_timestamp
-from sitl.vehicle.autopilot import UNSIGNED_OK
 
+# Frames a signing vehicle accepts unsigned, as ArduPilot (a radio's own RADIO_STATUS).
+UNSIGNED_OK = frozenset({mavlink2.MAVLINK_MSG_ID_RADIO_STATUS})
 MAX_TCP_BACKLOG_BYTES = 512 * 1024  # a stalled client gets drops, like a full UART buffer
 
 

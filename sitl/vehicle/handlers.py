@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl.vehicle import mission_exec as mexec
 from sitl.vehicle import params as vparams
-from sitl.vehicle import streams
+from sitl.vehicle import streams, telemetry
 from sitl.vehicle.modes import (
     ACCEPTED,
     ARMABLE_MODES,
@@ -50,7 +50,7 @@ def h_request_data_stream(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
     sid = int(msg.req_stream_id)
     groups = [g for g in STREAM_GROUPS if g not in (13, 14)] if sid == 0 else [sid]
     for g in groups:
-        v._set_group_rate(g, rate, now)
+        telemetry.set_group_rate(v, g, rate, now)
         for name, gid in vparams.STREAM_PARAMS.items():
             if gid == g:
                 v.params[f"MAV1_{name}"].value = round(rate)
@@ -68,7 +68,7 @@ def h_param_request_read(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
             return  # ArduPilot stays silent on an unknown name
         idx = v._param_index[name]
     if 0 <= idx < len(v.param_list):
-        v.send(v._param_value(idx), chan)
+        v.send(telemetry.param_value(v, idx), chan)
 
 
 def h_param_set(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
@@ -81,10 +81,10 @@ def h_param_set(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
         val = float(round(val))
     p.value = val
     if name.startswith("MAV1_") and name[5:] in vparams.STREAM_PARAMS:
-        v._set_group_rate(vparams.STREAM_PARAMS[name[5:]], val, now)
+        telemetry.set_group_rate(v, vparams.STREAM_PARAMS[name[5:]], val, now)
     elif name == "WPNAV_SPEED":
         v._speed_mps = val / 100.0
-    v.send(v._param_value(v._param_index[name]))
+    v.send(telemetry.param_value(v, v._param_index[name]))
 
 
 def h_timesync(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
@@ -188,7 +188,7 @@ def command(
         if mid not in streams.BUILDERS:
             result = FAILED
         else:
-            v._set_interval(mid, 0.0 if iv < 0 else (iv / 1e6 if iv > 0 else 0.0), now)
+            telemetry.set_interval(v, mid, 0.0 if iv < 0 else (iv / 1e6 if iv > 0 else 0.0), now)
             result = ACCEPTED
     elif cmd == L.MAV_CMD_GET_MESSAGE_INTERVAL:
         mid = int(p[0])

@@ -67,7 +67,7 @@ def on_plan_change(v: Vehicle, mtype: MissionType) -> None:
                 start_mission(v, v.t_last)
             else:
                 v._nav = None
-                v._hold_here()
+                v.hold_here()
 
 
 def start_mission(v: Vehicle, now: float) -> None:
@@ -181,4 +181,4 @@ def mission_complete(v: Vehicle, now: float) -> None:
     if v.landed:
         v.disarm()
     else:
-        v._hold_here()
+        v.hold_here()
