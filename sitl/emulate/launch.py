@@ -68,7 +68,7 @@ def start_vehicles(
     SDs boot at the start of their routes, CDs at their hover points.
     """
     # deferred: loads pymavlink only when needed
-    from sitl.vehicle.autopilot import VehicleConfig
+    from sitl.vehicle.config import VehicleConfig
     from sitl.vehicle.vehicle_host import SitlFleet
 
     cfg, sd_ids, cd_ids, plan = emu.cfg, prep.sd_ids, prep.cd_ids, prep.plan

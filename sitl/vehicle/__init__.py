@@ -10,7 +10,8 @@ from __future__ import annotations
 
 from typing import Any
 
-from sitl.vehicle.autopilot import Vehicle, VehicleConfig, VehicleState
+from sitl.vehicle.autopilot import Vehicle, VehicleState
+from sitl.vehicle.config import VehicleConfig
 from sitl.vehicle.control import control_call
 from sitl.vehicle.errors import SitlError
 from sitl.vehicle.modes import MODE_NAMES

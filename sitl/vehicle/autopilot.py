@@ -53,8 +53,6 @@ from sitl.vehicle.modes import (
     STABILIZE,
 )
 
-__all__ = ["Vehicle", "VehicleConfig", "VehicleState"]
-
 L = mavlink2
 log = logging.getLogger(__name__)
 

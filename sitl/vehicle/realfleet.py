@@ -33,7 +33,7 @@ from missions.mavlink import GCS_CONFIG, LinkConfig, Vehicle
 from missions.missionfiles import MissionFile
 from missions.plan_items import cd_mission_items
 from sitl.arducopter import ArduCopterFleet, Instance
-from sitl.vehicle.autopilot import VehicleConfig
+from sitl.vehicle.config import VehicleConfig
 
 CD_SPEED_MPS = 10.0  # the CD mission's DO_CHANGE_SPEED (companion.cd.runtime)
 CD_ALT_M = 60.0

@@ -43,12 +43,9 @@ from sitl.fault_spec import (
     check_params,
     parse_kind,
 )
-from sitl.vehicle.autopilot import (
-    Vehicle,
-    VehicleConfig,
-    VehicleState,
-)
+from sitl.vehicle.autopilot import Vehicle, VehicleState
 from sitl.vehicle.channels import MAX_TCP_BACKLOG_BYTES, Channel, TcpChannel, UdpChannel
+from sitl.vehicle.config import VehicleConfig
 from sitl.vehicle.control import ControlPort, answer
 from sitl.vehicle.errors import SitlError
 
