@@ -3,19 +3,20 @@
 ``incoming handler → Pending queue → route worker(s) → Active queue →
 store writer (one session) → tracker (guided walk)``
 
-Each request moves PENDING → ACTIVE → PROCESSED. Every stage stamps host
-monotonic and wall times into ``Request.stamps`` (``<stage>`` and
-``<stage>@wall``); latencies are real milliseconds, independent of the
-emulation's speedup. The request's own times (t_d, t_e, t_f) are on the
-fleet's :class:`~missions.clock.Clock`.
+Each request moves PENDING → ACTIVE → PROCESSED. This module takes a request in
+(validation, deduplication, the write-ahead PENDING row), routes it, stores it and
+owns it (take-over after a CD loss); the other stages have their own modules:
+:mod:`~companion.cd.intake_queue` (the Pending queue), :mod:`~companion.cd.writer` (group
+commit), :mod:`~companion.cd.tracker` (tracking to safety), :mod:`~companion.cd.latency`
+(stage stamps) and :mod:`~companion.cd.events` (the event log). Every stage stamps host
+monotonic and wall times into ``Request.stamps``; the request's own times (t_d, t_e, t_f)
+are on the fleet's :class:`~missions.clock.Clock`.
 
 Nothing here knows about gRPC: :mod:`companion.cd.service` wraps it.
 """
 
 from __future__ import annotations
 
-import collections
-import json
 import logging
 import queue
 import threading
@@ -23,61 +24,29 @@ import time
 import uuid
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
-from typing import IO, Any, Protocol
+from typing import Any, Protocol
 
 from companion.cd.dedup import Deduplicator
+from companion.cd.events import EventLog
+from companion.cd.intake_queue import STOP, IntakeQueue
+from companion.cd.latency import latencies_ms, stamp
+from companion.cd.tracker import Tracker
 from companion.cd.walk import WALK_INTERVAL_S, EvacueePositionSource, GuidedWalk
 from companion.cd.writer import GroupWriter
 from companion.escape.modal import route_for
 from companion.escape.modes import DEFAULT_CAR_TRIP_MPS, check_mode
 from companion.escape.route import EscapePlanner, NoEscapeRoute, OutsideGroundMap, SafeZone
 from companion.store.base import (
-    ProgressUpdate,
     Request,
     RequestStatus,
     RequestStore,
     StaleOwner,
     StoreError,
-    StoreUnavailable,
 )
 from missions.clock import Clock
 from missions.errors import AeroResQError
 
 log = logging.getLogger(__name__)
-
-# Latency name -> (from stage, to stage).
-LATENCIES = {
-    "end_to_end": ("detected", "stored"),
-    "intake_write": ("received", "intake_stored"),  # the write-ahead PENDING row
-    "pending_wait": ("intake_stored", "route_start"),
-    "route": ("route_start", "routed"),
-    "active_wait": ("routed", "store_start"),
-    "store_write": ("store_start", "stored"),
-    "network": ("sent", "received"),
-}
-# When the SD stamps the frame's capture (a real detector on every frame), end-to-end
-# starts there and includes inference (capture -> detected).
-CAPTURE_LATENCIES = {
-    "inference": ("captured", "detected"),
-    "end_to_end": ("captured", "stored"),
-}
-
-
-def stamp(stamps: dict[str, float], stage: str) -> None:
-    """Record host-monotonic and wall time of ``stage``."""
-    stamps[stage] = time.monotonic()
-    stamps[f"{stage}@wall"] = time.time()
-
-
-def latencies_ms(stamps: dict[str, float]) -> dict[str, float]:
-    """Per-stage latencies (ms) that the stamps allow."""
-    out = {}
-    spans = {**LATENCIES, **CAPTURE_LATENCIES} if "captured" in stamps else LATENCIES
-    for name, (a, b) in spans.items():
-        if a in stamps and b in stamps:
-            out[name] = (stamps[b] - stamps[a]) * 1000.0
-    return out
 
 
 def _valid_uuid(text: str) -> str | None:
@@ -101,30 +70,6 @@ class BaseStationNotifier(Protocol):
     ) -> None: ...
 
 
-class EventLog:
-    """Append-only JSON-lines record of what a coordinator did, for reports and figures."""
-
-    def __init__(self, path: str | Path | None) -> None:
-        self._lock = threading.Lock()
-        self._fh: IO[str] | None = None
-        if path is not None:
-            Path(path).parent.mkdir(parents=True, exist_ok=True)
-            self._fh = open(path, "a", buffering=1)  # noqa: SIM115 - closed in close()
-
-    def write(self, kind: str, **fields: Any) -> None:
-        if self._fh is None:
-            return
-        line = json.dumps({"kind": kind, "t_wall_s": time.time(), **fields}, separators=(",", ":"))
-        with self._lock:
-            self._fh.write(line + "\n")
-
-    def close(self) -> None:
-        with self._lock:
-            if self._fh is not None:
-                self._fh.close()
-                self._fh = None
-
-
 @dataclass(frozen=True)
 class SubmitResult:
     r_id: str
@@ -142,65 +87,6 @@ class CoordinatorStats:
     walk_updates: int = 0
     store_retries: int = 0
     moved_away: int = 0  # writes refused because the request was moved (this CD was declared lost)
-
-
-_STOP = object()
-
-
-class IntakeQueue:
-    """The route workers' queue: new detections first, taken-over requests mostly behind them.
-
-    After a CD loss an heir gets hundreds of the lost CD's PENDING requests to route at
-    once; queued ahead of new detections they held those up for tens of seconds. A stop
-    token comes out only once both queues are empty, so stopping drops nothing.
-    """
-
-    LOW_SHARE = 4
-
-    def __init__(self) -> None:
-        self._cv = threading.Condition()
-        self._new: collections.deque[Any] = collections.deque()
-        self._low: collections.deque[Any] = collections.deque()
-        self._stops = 0
-        self._served = 0
-
-    def put(self, item: Any, *, low: bool = False) -> None:
-        with self._cv:
-            if item is _STOP:
-                self._stops += 1
-            else:
-                (self._low if low else self._new).append(item)
-            self._cv.notify()
-
-    def _take(self) -> Any:
-        self._served += 1
-        # Every LOW_SHARE-th item comes from the taken-over queue when both wait, so a steady
-        # stream of new detections cannot starve it.
-        if self._low and (not self._new or self._served % self.LOW_SHARE == 0):
-            return self._low.popleft()
-        if self._new:
-            return self._new.popleft()
-        self._stops -= 1
-        return _STOP
-
-    def get(self) -> Any:
-        with self._cv:
-            while not (self._new or self._low or self._stops):
-                self._cv.wait()
-            return self._take()
-
-    def get_nowait(self) -> Any:
-        with self._cv:
-            if not (self._new or self._low or self._stops):
-                raise queue.Empty
-            return self._take()
-
-    def qsize(self) -> int:
-        with self._cv:
-            return len(self._new) + len(self._low)
-
-    def empty(self) -> bool:
-        return self.qsize() == 0
 
 
 class Coordinator:
@@ -260,16 +146,21 @@ class Coordinator:
         self.route_workers = route_workers
         self.dedup = dedup if dedup is not None else Deduplicator()
         self.walk_interval_s = walk_interval_s
-        self.events = events or EventLog(None)
         self.stats = CoordinatorStats()
+        self.tracker = Tracker(
+            c_id=c_id,
+            store=self.tracker_store,
+            clock=clock,
+            position_source=self.position_source,
+            events=events or EventLog(None),
+            stats=self.stats,
+            interval_s=walk_interval_s,
+        )
+        self.walk_lock = self.tracker.walk_lock  # tracker rounds vs reroutes
         self.pending = IntakeQueue()
         self.active: queue.Queue[Any] = queue.Queue()
         self._inflight: dict[str, Request] = {}  # not yet stored
-        self._active_len_m: dict[str, float] = {}  # owned ACTIVE requests -> route length
-        self._stored_since_list: set[str] = set()
-        self._tracked: dict[str, tuple[Request, float]] = {}  # ACTIVE states this CD wrote, when
         self._lock = threading.Lock()
-        self.walk_lock = threading.RLock()  # tracker rounds vs reroutes
         self._threads: list[threading.Thread] = []
         self._stop = threading.Event()
         self._tracker_stop = threading.Event()
@@ -432,7 +323,7 @@ class Coordinator:
     def _route_loop(self) -> None:
         while True:
             item = self.pending.get()
-            if item is _STOP:
+            if item is STOP:
                 return
             try:
                 out = self.route_one(item)
@@ -480,12 +371,12 @@ class Coordinator:
                 continue
             stamp(req.stamps, "stored")
             self.note_stored(req)
+            if req.status is RequestStatus.ACTIVE:
+                # counted in the load before it leaves _inflight: an idle CD's load is complete
+                self.tracker.note_active(req.r_id, req.len_m)
             with self._lock:
                 self._inflight.pop(req.r_id, None)
                 self.stats.stored += 1
-                if req.status is RequestStatus.ACTIVE:
-                    self._active_len_m[req.r_id] = req.len_m
-                    self._stored_since_list.add(req.r_id)
             self.events.write(
                 "stored",
                 r_id=req.r_id,
@@ -515,8 +406,8 @@ class Coordinator:
                     items.append(self.active.get_nowait())
                 except queue.Empty:
                     break
-            stop = any(it is _STOP for it in items)
-            batch = [it for it in items if it is not _STOP]
+            stop = any(it is STOP for it in items)
+            batch = [it for it in items if it is not STOP]
             if not batch:
                 continue
             try:
@@ -524,160 +415,27 @@ class Coordinator:
             except Exception:
                 log.exception("%s: store writer failed on a batch of %d", self.c_id, len(batch))
 
-    # ---- tracker ----------------------------------------------------------------------------
+    # ---- tracker ---------------------------------------------------------------------------
+    @property
+    def events(self) -> EventLog:
+        return self.tracker.events
+
+    @events.setter
+    def events(self, log_: EventLog) -> None:
+        self.tracker.events = log_  # one log for the whole pipeline, tracker included
+
     def track_once(self) -> int:
         """One tracker round over this CD's ACTIVE requests in the store; returns rows updated."""
-        # A reroute (companion.cd.reroute) takes the same lock: a round must not write an
-        # index into the old route after the new one is stored.
-        with self.walk_lock:
-            return self._track_round()
+        return self.tracker.track_once()
 
     def note_stored(self, req: Request) -> None:
         """A state of ``req`` this CD wrote (route stored, rerouted, held): what the tracker walks."""
-        with self._lock:
-            if req.status is RequestStatus.ACTIVE and req.c_id_p == self.c_id:
-                self._tracked[req.r_id] = (req.copy(), time.monotonic())
-            else:
-                self._tracked.pop(req.r_id, None)
-
-    def _note_progress(self, req: Request, u: ProgressUpdate) -> None:
-        with self._lock:
-            if u.status is RequestStatus.ACTIVE:
-                self._tracked[req.r_id] = (
-                    req.copy(lambda_f=u.lambda_f, t_f_s=u.t_f_s, ind=u.ind),
-                    time.monotonic(),
-                )
-            else:
-                self._tracked.pop(req.r_id, None)
-
-    def _active_mine(self) -> list[Request]:
-        """This CD's ACTIVE requests: ownership from the store, states from what it wrote.
-
-        The store's light listing says what this CD owns now (moves included); the states
-        are the ones this CD wrote itself (a request's state changes only through its
-        owner). Requests it never wrote (taken over) are read once. On IoTDB this keeps the
-        tracker from reading every route every round.
-        """
-        t_read = time.monotonic()
-        own = self.tracker_store.owned(c_id_p=self.c_id, statuses=[RequestStatus.ACTIVE])
-        with self._lock:
-            owned_ids = {o.r_id for o in own}
-            for r_id, (_, t_noted) in list(self._tracked.items()):
-                if r_id not in owned_ids and t_noted < t_read:
-                    del self._tracked[r_id]  # moved away or closed
-            known = {
-                o.r_id: self._tracked[o.r_id][0].copy()
-                for o in own
-                if o.r_id in self._tracked and self._tracked[o.r_id][0].epoch == o.epoch
-            }
-        missing = [o.r_id for o in own if o.r_id not in known]
-        if missing:
-            if len(missing) > 8:
-                got = [
-                    r
-                    for r in self.tracker_store.list(
-                        c_id_p=self.c_id, statuses=[RequestStatus.ACTIVE]
-                    )
-                    if r.r_id in set(missing)
-                ]
-            else:
-                got = [
-                    r
-                    for r in (self.tracker_store.get(i) for i in missing)
-                    if r is not None and r.c_id_p == self.c_id and r.status is RequestStatus.ACTIVE
-                ]
-            for r in got:
-                self.note_stored(r)
-                known[r.r_id] = r
-        return sorted(known.values(), key=lambda r: (r.t_d_s, r.r_id))
-
-    def _track_round(self) -> int:
-        now = self.clock.wall()
-        with self._lock:
-            self._stored_since_list = set()
-        try:
-            mine = self._active_mine()
-        except StoreError as exc:
-            log.warning("%s: tracker cannot read the store: %s", self.c_id, exc)
-            return 0
-        updated = processed = 0
-        lengths: dict[str, float] = {}
-        todo: list[tuple[Request, ProgressUpdate]] = []
-        for req in mine:
-            upd = self.position_source.update(req, now_wall_s=now)
-            if upd is None:
-                lengths[req.r_id] = req.len_m
-                continue
-            status = RequestStatus.PROCESSED if upd.reached else RequestStatus.ACTIVE
-            todo.append(
-                (req, ProgressUpdate(req.r_id, upd.lambda_f, upd.t_f_s, upd.ind, status, req.epoch))
-            )
-        # One batch per round: one fence read and one write on IoTDB, one transaction on SQLite.
-        try:
-            refused = self.tracker_store.update_many([u for _, u in todo]) if todo else {}
-        except StoreError as exc:
-            log.warning("%s: walk updates of %d requests failed: %s", self.c_id, len(todo), exc)
-            refused = {u.r_id: exc for _, u in todo}
-        for req, u in todo:
-            err = refused.get(u.r_id)
-            if isinstance(err, StaleOwner):
-                continue  # moved to another coordinator meanwhile
-            if err is not None:
-                if not isinstance(err, StoreUnavailable):
-                    log.warning("%s: walk update of %s failed: %s", self.c_id, req.r_id, err)
-                lengths[req.r_id] = req.len_m
-                continue
-            updated += 1
-            self._note_progress(req, u)
-            if u.status is RequestStatus.PROCESSED:
-                processed += 1
-                self.events.write(
-                    "processed",
-                    r_id=req.r_id,
-                    c_id=self.c_id,
-                    t_f_s=u.t_f_s,
-                    walk_s=u.t_f_s - (req.t_e_s or req.t_d_s),
-                    len_m=req.len_m,
-                )
-            else:
-                lengths[req.r_id] = req.len_m
-        with self._lock:
-            # The store is the truth about what this CD owns (reassignments included), plus
-            # what the writer stored while this round ran.
-            fresh = {
-                r: self._active_len_m[r] for r in self._stored_since_list if r in self._active_len_m
-            }
-            self._active_len_m = {**lengths, **fresh}
-            self.stats.walk_updates += updated
-            self.stats.processed += processed
-        self.events.write(
-            "walk_round",
-            c_id=self.c_id,
-            t_fleet_s=now,
-            active=len(mine),
-            updated=updated,
-            processed=processed,
-        )
-        return updated
-
-    def _track_loop(self) -> None:
-        next_t = self.clock.monotonic() + self.walk_interval_s
-        while not self._tracker_stop.is_set():
-            delay = next_t - self.clock.monotonic()
-            if delay > 0:
-                self.clock.sleep(min(delay, 0.5 * self.walk_interval_s))
-                continue
-            next_t += self.walk_interval_s
-            try:
-                self.track_once()
-            except Exception:
-                log.exception("%s: tracker round failed", self.c_id)
+        self.tracker.note_stored(req)
 
     # ---- ownership and load -----------------------------------------------------------------
     def load(self) -> tuple[float, int]:
         """(sum of ACTIVE route lengths in m, number of ACTIVE requests) owned by this CD."""
-        with self._lock:
-            return float(sum(self._active_len_m.values())), len(self._active_len_m)
+        return self.tracker.load()
 
     def take_over(self, r_ids: Sequence[str], *, epoch: int) -> tuple[list[str], list[str]]:
         """Become cID_p of ``r_ids`` (recovery after a lost CD); returns (accepted, unknown)."""
@@ -691,9 +449,7 @@ class Coordinator:
                 self.store.reassign([r_id], new_c_id_p=self.c_id, epoch=epoch)
             accepted.append(r_id)
             if req.status is RequestStatus.ACTIVE:
-                with self._lock:
-                    self._active_len_m[r_id] = req.len_m
-                    self._stored_since_list.add(r_id)
+                self.tracker.note_active(r_id, req.len_m)
             elif req.status is RequestStatus.PENDING:
                 # Never routed (the lost CD died first) or had no route then: route it here.
                 mine = req.copy(c_id_p=self.c_id, epoch=max(req.epoch, epoch))
@@ -729,7 +485,12 @@ class Coordinator:
         )
         if tracker:
             self._threads.append(
-                threading.Thread(target=self._track_loop, name=f"{self.c_id}-track", daemon=True)
+                threading.Thread(
+                    target=self.tracker.run,
+                    args=(self._tracker_stop,),
+                    name=f"{self.c_id}-track",
+                    daemon=True,
+                )
             )
         for t in self._threads:
             t.start()
@@ -738,12 +499,12 @@ class Coordinator:
         """Drain the queues (nothing accepted is dropped), then stop every thread."""
         self._stop.set()
         for _ in range(self.route_workers):
-            self.pending.put(_STOP)
+            self.pending.put(STOP)
         deadline = time.monotonic() + timeout_s
         for t in self._threads:
             if t.name.startswith(f"{self.c_id}-route"):
                 t.join(max(0.0, deadline - time.monotonic()))
-        self.active.put(_STOP)
+        self.active.put(STOP)
         self._tracker_stop.set()
         for t in self._threads:
             t.join(max(0.0, deadline - time.monotonic()))

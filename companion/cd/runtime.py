@@ -17,8 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from companion.cd.coordinator import Coordinator, EventLog
+from companion.cd.coordinator import Coordinator
 from companion.cd.dedup import DEDUP_RADIUS_M, DEDUP_WINDOW_S, Deduplicator
+from companion.cd.events import EventLog
 from companion.cd.reroute import Rerouter
 from companion.cd.service import CoordinatorService, GrpcBaseStation
 from companion.cd.walk import WALK_INTERVAL_S, GuidedWalk

@@ -16,8 +16,10 @@ from typing import Any
 import grpc
 import pytest
 
-from companion.cd.coordinator import LATENCIES, Coordinator, EventLog, latencies_ms
+from companion.cd.coordinator import Coordinator
 from companion.cd.dedup import Deduplicator
+from companion.cd.events import EventLog
+from companion.cd.latency import LATENCIES, latencies_ms
 from companion.cd.service import CoordinatorService, GrpcBaseStation, request_from_pb
 from companion.escape import SafeZone
 from companion.escape.modes import FOOT_SPEED_MPS

@@ -9,6 +9,7 @@ import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from companion.cd.intake_queue import STOP, IntakeQueue
 from companion.cd.writer import GroupWriter
 from companion.store.base import Request, RequestStatus, StaleOwner
 from companion.store.sqlite import SQLiteRequestStore
@@ -102,16 +103,14 @@ def test_a_locked_store_is_retried_until_it_frees(tmp_path: Path) -> None:
 
 
 def test_intake_queue_serves_new_detections_before_taken_over_ones_and_drains_before_stop() -> None:
-    from companion.cd.coordinator import _STOP, IntakeQueue
-
     q = IntakeQueue()
     for i in range(3):
         q.put(f"taken{i}", low=True)
     q.put("new0")
-    q.put(_STOP)
+    q.put(STOP)
     q.put("new1")
     got = [q.get() for _ in range(6)]
-    assert got == ["new0", "new1", "taken0", "taken1", "taken2", _STOP]
+    assert got == ["new0", "new1", "taken0", "taken1", "taken2", STOP]
     assert q.empty()
     # A steady stream of new detections does not starve the taken-over ones.
     for i in range(3):

@@ -12,7 +12,8 @@ import shapely.geometry
 from reroute_common import MARGIN_M, PERSON, admit, walk
 from shapely.ops import unary_union
 
-from companion.cd.coordinator import Coordinator, EventLog
+from companion.cd.coordinator import Coordinator
+from companion.cd.events import EventLog
 from companion.cd.reroute import Rerouter, remaining_route
 from companion.cd.service import CoordinatorService
 from companion.escape import route_blocked
