@@ -20,7 +20,7 @@ from missions.mavlink.errors import (
     SigningKeyError,
 )
 from missions.mavlink.link import COMPANION_CONFIG, GCS_CONFIG, LinkConfig, MavLink, connect
-from missions.mavlink.mission_protocol import MissionProtocol, RetryPolicy, compare_items
+from missions.mavlink.mission_protocol import MissionProtocol, RetryPolicy
 from missions.mavlink.modes import Autopilot
 from missions.mavlink.signing import SigningPolicy, derive_key, load_fleet_key, write_fleet_key
 from missions.mavlink.telemetry import (
@@ -40,6 +40,7 @@ from missions.mavlink.transport import (
     parse_url,
 )
 from missions.mavlink.vehicle import MissionDownload, Vehicle
+from missions.mavlink.verify import compare_items
 
 __all__ = [
     "COMPANION_CONFIG",

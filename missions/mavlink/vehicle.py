@@ -42,10 +42,11 @@ from missions.mavlink.commands import (
 from missions.mavlink.envelope import Envelope, check_items
 from missions.mavlink.errors import CommandDenied, CommandTimeout
 from missions.mavlink.link import GCS_CONFIG, LinkConfig, MavLink, connect
-from missions.mavlink.mission_protocol import MissionProtocol, Progress, RetryPolicy, compare_items
+from missions.mavlink.mission_protocol import MissionProtocol, Progress, RetryPolicy
 from missions.mavlink.modes import Autopilot, copter_mode_number, px4_custom_mode, same_mode
 from missions.mavlink.signing import SigningPolicy
 from missions.mavlink.telemetry import Home, Telemetry, VehicleState
+from missions.mavlink.verify import compare_items
 from missions.plan_items import home_item
 
 # STATUSTEXTs of arming checks that clear by themselves as the EKF settles.

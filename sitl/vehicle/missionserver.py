@@ -1,6 +1,7 @@
 """The vehicle side of the MAVLink mission protocol for MISSION, FENCE and RALLY.
 
-It answers the way ArduCopter V4.8 does (see ``../shared/data/mavlink``):
+It answers the way ArduCopter V4.8 does (held to recorded traces by
+``tests/sitl/test_sitl_conformance.py``):
 
 - ``MISSION_COUNT`` is answered with ``MISSION_REQUEST`` (not ``_INT``); items
   are taken as ``MISSION_ITEM_INT`` or ``MISSION_ITEM``;

@@ -24,7 +24,7 @@ from missions.mavlink import (
     Vehicle,
     memory_pair,
 )
-from missions.mavlink.mission_protocol import compare_items
+from missions.mavlink.verify import compare_items
 from missions.plan_items import home_item
 
 SPEEDUP = 20.0
