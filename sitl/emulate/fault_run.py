@@ -16,7 +16,8 @@ With faults the launcher changes four things (:class:`FaultRun`):
   ``kill -9`` of the drone's process group and its SITL vehicle, cuts, battery
   failure, ``IoTDBCluster.stop_datanode``.
 
-The report gains ``failures`` (one entry per fault, :meth:`FaultSchedule.entries`,
+The report (:func:`sitl.emulate.fault_report.failure_report`) gains ``failures`` (one
+entry per fault, :meth:`FaultSchedule.entries`,
 filled with the detection the base station saw and the recovery the new heartbeat
 client measured), ``failover`` (integrity checks and latency during failover) and
 the hover / re-partition maps.
@@ -27,7 +28,6 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-import statistics
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
@@ -37,7 +37,6 @@ from typing import Any
 
 from missions.clock import Clock
 from missions.perimeter import Perimeter
-from sitl.emulate.report import _events, _open_store, summary
 from sitl.fault_schedule import FaultSchedule, schedule_faults
 from sitl.fault_spec import FaultSpec
 from sitl.scenarios.actions import emulation_actions
@@ -55,16 +54,6 @@ MIN_BEAT_WALL_S = 1.0
 def emulation_heartbeat_s(speedup: float) -> float:
     """The emulation's default heartbeat period (fleet s) at clock ``speedup``."""
     return max(EMULATION_HEARTBEAT_S, MIN_BEAT_WALL_S * speedup)
-
-
-def _stranded(request: Any, survivors: Sequence[str]) -> bool:
-    """A moved request is lost if it is gone, or still open on a drone that is not alive.
-
-    A request its owner finished (PROCESSED) before that owner died keeps the dead owner's id.
-    """
-    if request is None:
-        return True
-    return request.status.value in ("ACTIVE", "PENDING") and request.c_id_p not in survivors
 
 
 def _battery(status_files: Sequence[Path]) -> dict[str, float]:
@@ -416,193 +405,3 @@ class FaultRun:
             self.sink.close()
         if self.fabric is not None:
             self.fabric.close()
-
-    # ------------------------------------------------------------------ the report
-    def report(
-        self,
-        report: dict[str, Any],
-        *,
-        out: Path,
-        cd_ids: Sequence[str],
-        store_uris: Mapping[str, str],
-    ) -> dict[str, Any]:
-        """Add ``failures``, ``failover`` and the maps to ``report`` (and rewrite report.json)."""
-        assert self.schedule is not None
-        recoveries: list[dict[str, Any]] = []
-        for cd in cd_ids:
-            with contextlib.suppress(OSError, ValueError):
-                st = json.loads((out / "status" / f"{cd}.json").read_text())
-                recoveries.extend({**r, "by": cd} for r in st.get("recoveries", []))
-        requests: dict[str, Any] = {}
-        rows = 0
-        for uri in dict.fromkeys(store_uris.values()):
-            st = _open_store(uri)
-            try:
-                for r in st.list():
-                    rows += 1
-                    requests.setdefault(r.r_id, r)
-            finally:
-                st.close()
-        processed_by: dict[str, set[str]] = {}
-        flown: dict[
-            str, list[float]
-        ] = {}  # the survivors' own GUIDED repositions (their event logs)
-        stored_at: list[tuple[float, float]] = []  # (wall s, end-to-end ms)
-        for cd in cd_ids:
-            for ev in _events(out / "events" / f"{cd}.jsonl"):
-                if ev.get("kind") == "hover_moved":
-                    flown[cd] = [float(ev["lat"]), float(ev["lon"])]
-                elif ev.get("kind") == "processed":
-                    processed_by.setdefault(ev["r_id"], set()).add(cd)
-                elif ev.get("kind") == "stored" and "end_to_end" in ev.get("latency_ms", {}):
-                    stored_at.append((float(ev["t_wall_s"]), float(ev["latency_ms"]["end_to_end"])))
-        survivors = [c for c in cd_ids if c not in self.killed]
-        k = float(getattr(self.clock, "speedup", 1.0)) or 1.0
-        moved_all: set[str] = set()
-        for f in self.schedule.fired:
-            det = self.detections.get(f.drone)
-            if det is not None and f.detected_after_s is None:
-                f.detected_after_s = max(0.0, det.t_mono_s - f.t_mono_s)
-            recs = [r for r in recoveries if r.get("lost_cd") == f.drone]
-            if recs:
-                # A later client may sweep again (a new term): the moves are the union; the time is the
-                # main move's, in host ms (the CDs time it on the fleet clock, ``speedup`` x faster).
-                best = max(recs, key=lambda r: int(r.get("reassigned", 0)))
-                f.recovered_by = str(best.get("by")) if best.get("by") else None
-                moved = set().union(*(set(r.get("r_ids", [])) for r in recs))
-                f.reassigned = len(moved) if moved else int(best.get("reassigned", 0))
-                f.rebalance_ms = (
-                    float(best["rebalance_ms"]) / k
-                    if best.get("rebalance_ms") is not None
-                    else None
-                )
-                moved_all |= moved
-                f.lost = sum(1 for rid in moved if _stranded(requests.get(rid), survivors))
-                if (
-                    not moved
-                ):  # older CD status without r_ids: what still sits on the lost CD is lost
-                    f.lost = sum(
-                        1
-                        for r in requests.values()
-                        if r.c_id_p == f.drone and r.status.value in ("ACTIVE", "PENDING")
-                    )
-            elif f.drone in cd_ids and f.drone in self.killed:
-                f.lost = sum(
-                    1
-                    for r in requests.values()
-                    if r.c_id_p == f.drone and r.status.value in ("ACTIVE", "PENDING")
-                )
-        # Acknowledged to an SD but never stored (``requests.lost``): charged to the killed CD whose
-        # log names the r_id (a kill -9 between the ack and the buffered store write).
-        unstored = set(report.get("requests", {}).get("lost_r_ids", []))
-        seen_by: dict[str, set[str]] = {}
-        if unstored:
-            for cd in self.killed & set(cd_ids):
-                for ev in _events(out / "events" / f"{cd}.jsonl"):
-                    if ev.get("r_id") in unstored:
-                        seen_by.setdefault(cd, set()).add(str(ev["r_id"]))
-        attributed = set().union(*seen_by.values()) if seen_by else set()
-        for f in self.schedule.fired:
-            if f.drone in seen_by:
-                f.lost += len(seen_by.pop(f.drone))
-        # Acked and killed before any log line: with one CD killed, it can only be that one's.
-        cd_kills = [f for f in self.schedule.fired if f.fault.kind == "kill" and f.drone in cd_ids]
-        unattributed = sorted(unstored - attributed)
-        if len(cd_kills) == 1 and unattributed:
-            cd_kills[0].lost += len(unattributed)
-            unattributed = []
-        entries = self.schedule.entries()
-        # Failover window: each fault to its detection + 30 fleet s (event logs stamp host wall time).
-        lat_failover: list[float] = []
-        fired = self.schedule.fired
-        now_mono, now_host = self.clock.monotonic(), time.time()
-
-        def host(t_mono_s: float) -> float:
-            return now_host - (now_mono - t_mono_s) / k
-
-        windows = []
-        for f in fired:
-            det = self.detections.get(f.drone)
-            end = (det.t_mono_s if det is not None else f.t_mono_s) + 30.0
-            windows.append((host(f.t_mono_s), host(end)))
-        lat_failover = [ms for t, ms in stored_at if any(a <= t <= b for a, b in windows)]
-        replans = (
-            []
-            if self.responder is None
-            else [
-                {
-                    **r.summary(),
-                    **({"uploaded": sorted(r.uploaded)} if hasattr(r, "uploaded") else {}),
-                }
-                for r in self.responder.results
-            ]
-        )
-        failover = {
-            "acked_not_stored": sorted(unstored),
-            "acked_not_stored_unattributed": unattributed,
-            "store_rows": rows,
-            "distinct_r_ids": len(requests),
-            "duplicated_rows": rows - len(requests),
-            "moved": len(moved_all),
-            "moved_not_on_one_survivor": sum(
-                1 for rid in moved_all if _stranded(requests.get(rid), survivors)
-            ),
-            "processed_by_more_than_one_cd": sum(1 for s in processed_by.values() if len(s) > 1),
-            "moved_processed_by_other_than_owner": sum(
-                1
-                for rid in moved_all
-                if rid in processed_by
-                and rid in requests
-                and processed_by[rid] - {requests[rid].c_id_p, *self.killed}
-            ),
-            "end_to_end_ms_during_failover": summary(lat_failover),
-            "end_to_end_ms_p50_during_failover": (
-                statistics.median(lat_failover) if lat_failover else None
-            ),
-            "detections": {
-                d.drone: {"role": d.role, "reported_by": d.reported_by}
-                for d in self.detections.values()
-            },
-            "recoveries": [{k: v for k, v in r.items() if k != "r_ids"} for r in recoveries],
-            "replans": replans,
-            "replan_errors": [] if self.responder is None else list(self.responder.errors),
-            "hover_moves": {k: list(v) for k, v in self.moves.targets.items()},
-            "hover_flown": flown,
-            "fault_errors": [f"{f.fault}: {f.error}" for f in fired if f.error],
-            "heartbeat_interval_s": self.heartbeat_interval_s,
-            "heartbeat_misses": 3,
-        }
-        figures = self._figures(out)
-        report["failures"] = entries
-        report["failover"] = failover
-        report.setdefault("figures", [])
-        report["figures"] = [*report["figures"], *figures]
-        (out / "report.json").write_text(json.dumps(report, indent=1))
-        return report
-
-    def _figures(self, out: Path) -> list[str]:
-        # deferred: loads PIL, matplotlib only when needed
-        from sitl.scenarios.plots import plot_hover_map, plot_repartition_map
-
-        paths: list[str] = []
-        if self.responder is None:
-            return paths
-        for n, res in enumerate(self.responder.results, start=1):
-            if hasattr(res, "moved_m"):
-                p = plot_hover_map(
-                    before=res.before,
-                    after=res.after,
-                    lost=res.lost,
-                    perimeter=self.perimeter,
-                    path=out / f"fig_hover_{n}_{'_'.join(res.lost)}.png",
-                )
-            else:
-                p = plot_repartition_map(
-                    before=res.before,
-                    after=res.parts,
-                    lost=res.lost,
-                    perimeter=self.perimeter,
-                    path=out / f"fig_repartition_{n}_{'_'.join(res.lost)}.png",
-                )
-            paths.append(str(p))
-        return paths

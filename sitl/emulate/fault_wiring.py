@@ -7,6 +7,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sitl.emulate.fault_report import failure_report
 from sitl.emulate.fault_run import FaultRun, drones_targeted, sd_groups
 from sitl.emulate.prepare import Prepared
 from sitl.emulate.wiring import DirectWiring
@@ -107,7 +108,4 @@ class FaultWiring(DirectWiring):
         cd_ids: list[str],
         store_uris: Mapping[str, str],
     ) -> dict[str, Any]:
-        result: dict[str, Any] = self.run.report(
-            report, out=out, cd_ids=cd_ids, store_uris=dict(store_uris)
-        )
-        return result
+        return failure_report(self.run, report, out=out, cd_ids=cd_ids, store_uris=dict(store_uris))
