@@ -1,6 +1,6 @@
 """``aeroresq bench failover``: rebalancing after a CD loss, and SD re-partition + upload.
 
-Prints, against the targets of the resilience issue:
+Prints each figure beside its target:
 
 * **rebalance**: 1,000 requests of a lost CD moved onto 7 survivors on a real store
   (SQLite; IoTDB with ``--store iotdb`` when the cluster of ``python -m sitl.iotdb

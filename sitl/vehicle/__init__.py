@@ -8,23 +8,12 @@ tcp:127.0.0.1:5770 2
 
 from __future__ import annotations
 
-from typing import Any
-
 from sitl.vehicle.autopilot import Vehicle, VehicleState
 from sitl.vehicle.config import VehicleConfig
 from sitl.vehicle.control import control_call
 from sitl.vehicle.errors import SitlError
 from sitl.vehicle.modes import MODE_NAMES
 from sitl.vehicle.vehicle_host import SitlFleet, SitlVehicle
-
-
-def bench_load(**kwargs: Any) -> dict[str, Any]:
-    """See :func:`sitl.vehicle.bench.bench_load` (imported lazily so ``python -m sitl.vehicle.bench`` runs clean)."""
-    # deferred: bench imports this package; at the top, `python -m sitl.vehicle.bench` warns
-    from sitl.vehicle.bench import bench_load as _bench_load
-
-    return _bench_load(**kwargs)
-
 
 __all__ = [
     "MODE_NAMES",
@@ -34,6 +23,5 @@ __all__ = [
     "Vehicle",
     "VehicleConfig",
     "VehicleState",
-    "bench_load",
     "control_call",
 ]

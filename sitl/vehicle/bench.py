@@ -1,4 +1,7 @@
-"""Load of many vehicles in one process: ``bench_load`` (called by ``aeroresq bench mavlink``)."""
+"""Load of many vehicles in one process: ``python -m sitl.vehicle.bench`` (:func:`bench_load`).
+
+The SITL side only; ``aeroresq bench mavlink`` measures uploads and telemetry from a client.
+"""
 
 from __future__ import annotations
 

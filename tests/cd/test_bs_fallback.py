@@ -81,7 +81,7 @@ def test_no_cd_reachable_the_base_station_routes_stores_and_lists_no_way_out(
         assert req.c_id_p == "bs" and req.c_id_e == "bs" and req.len_m > 0
         # A CD's NoEscapeRoute lands on the operator's list, and is retried on a new version.
         with make_channel(bs) as ch:
-            stub = pbg.BaseStationStub(ch)  # type: ignore[no-untyped-call]
+            stub = pbg.BaseStationStub(ch)
             ack = stub.NoEscapeRoute(
                 pb.NoEscapeRouteReport(
                     r_id="r-far",
@@ -93,7 +93,7 @@ def test_no_cd_reachable_the_base_station_routes_stores_and_lists_no_way_out(
                 timeout=10.0,
             )
             assert "operator" in ack.detail
-            cd_stub = pbg.CoordinatorStub(ch)  # type: ignore[no-untyped-call]
+            cd_stub = pbg.CoordinatorStub(ch)
             ack = cd_stub.UpdatePerimeter(
                 pb.UpdatePerimeterRequest(
                     version_id="v2", geojson=json.dumps(perimeter.to_feature())

@@ -71,7 +71,7 @@ class GrpcFleet:
                 on_lost=self.losses.append,
             )
             srv = make_server(max_workers=4)
-            pbg.add_CoordinatorServicer_to_server(FleetHeartbeatServicer(node), srv)  # type: ignore[no-untyped-call]
+            pbg.add_CoordinatorServicer_to_server(FleetHeartbeatServicer(node), srv)  # type: ignore[abstract]
             ports[cd] = bind(srv, "127.0.0.1:0")
             srv.start()
             self.servers[cd], self.nodes[cd] = srv, node
@@ -153,7 +153,7 @@ def test_loads_travel_and_a_cut_client_is_replaced_then_evicted_on_heal(
 
 def test_bad_heartbeat_is_refused_with_the_field_named(gfleet: GrpcFleet) -> None:
     port = gfleet.transports["cd0"].cd_targets["cd1"]
-    stub = pbg.CoordinatorStub(make_channel(port))  # type: ignore[no-untyped-call]
+    stub = pbg.CoordinatorStub(make_channel(port))
     with pytest.raises(grpc.RpcError) as ei:
         stub.Heartbeat(
             pb.HeartbeatRequest(sender_id="cd0", term=1, loads=[pb.CdLoad(c_id="", load_m=1)]),

@@ -60,7 +60,7 @@ class Fleet:
                 group_size=2,
             )
             srv = make_server(max_workers=4)
-            pbg.add_CoordinatorServicer_to_server(FleetHeartbeatServicer(node), srv)  # type: ignore[no-untyped-call]
+            pbg.add_CoordinatorServicer_to_server(FleetHeartbeatServicer(node), srv)  # type: ignore[abstract]
             ports[cd] = bind(srv, "127.0.0.1:0")
             srv.start()
             self.nodes[cd], self.transports[cd], self.servers[cd] = node, t, srv

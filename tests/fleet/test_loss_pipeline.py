@@ -73,7 +73,7 @@ def test_sd_and_cd_losses_reach_the_base_station_and_are_replanned(
         at = seqs[len(seqs) // 3 + k]  # a third of the way along, a bit more for each drone
         stubs[s.drone_id] = DroneStub(s.drone_id, (s.items[at].lat_deg, s.items[at].lon_deg), at)
         srv = make_server(max_workers=2)
-        pbg.add_ServiceDroneServicer_to_server(stubs[s.drone_id], srv)  # type: ignore[no-untyped-call]
+        pbg.add_ServiceDroneServicer_to_server(stubs[s.drone_id], srv)
         targets[s.drone_id] = f"127.0.0.1:{bind(srv, '127.0.0.1:0')}"
         srv.start()
         servers[s.drone_id] = srv
@@ -90,7 +90,7 @@ def test_sd_and_cd_losses_reach_the_base_station_and_are_replanned(
     )
     bs = BaseStationService(on_lost_drone=responder)
     bs_srv = make_server(max_workers=4)
-    pbg.add_BaseStationServicer_to_server(bs, bs_srv)  # type: ignore[no-untyped-call]
+    pbg.add_BaseStationServicer_to_server(bs, bs_srv)
     bs_port = bind(bs_srv, "127.0.0.1:0")
     bs_srv.start()
     store = SQLiteRequestStore(tmp_path / "r.db")

@@ -119,7 +119,7 @@ def _call(channel: grpc.Channel, service: str, method: str, msg: Message) -> grp
         fn(msg, timeout=20)
     except grpc.RpcError as exc:
         assert exc.code() in CLEAR, f"{service}.{method}: {exc.code()}: {exc.details()}"
-        return exc.code()  # type: ignore[no-any-return]
+        return exc.code()
     return grpc.StatusCode.OK
 
 
@@ -131,7 +131,7 @@ def cd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[grpc.Channel,
         _,
     ):
         ch = make_channel(target)
-        first = pbg.CoordinatorStub(ch).SubmitRequest(submit_msg(detection_id="kept"), timeout=10)  # type: ignore[no-untyped-call]
+        first = pbg.CoordinatorStub(ch).SubmitRequest(submit_msg(detection_id="kept"), timeout=10)
         yield ch, svc, first.r_id
         ch.close()
 
@@ -271,7 +271,7 @@ def sd(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[grpc.Channel,
         coordinators=[],
     )
     server = make_server(max_workers=2)
-    pbg.add_ServiceDroneServicer_to_server(ServiceDroneService(drone), server)  # type: ignore[no-untyped-call]
+    pbg.add_ServiceDroneServicer_to_server(ServiceDroneService(drone), server)
     port = bind(server, "127.0.0.1:0")
     server.start()
     ch = make_channel(f"127.0.0.1:{port}")

@@ -42,10 +42,10 @@ def coordinator_server(
 ) -> Iterator[tuple[str, CoordinatorService, grpc.Server]]:
     """A CD (``cd0``) whose SubmitRequest writes a real SQLite store; yields host:port."""
     store = SQLiteRequestStore(tmp / "cd0.sqlite")
-    cd = Coordinator(c_id="cd0", planner=NeverRoutes(), store=store, clock=VirtualClock())  # type: ignore[arg-type]
+    cd = Coordinator(c_id="cd0", planner=NeverRoutes(), store=store, clock=VirtualClock())
     svc = service_cls(cd, on_perimeter=on_perimeter)
     server = make_server(**server_kw)
-    pbg.add_CoordinatorServicer_to_server(svc, server)  # type: ignore[no-untyped-call]
+    pbg.add_CoordinatorServicer_to_server(svc, server)
     port = bind(server, "127.0.0.1:0", tls=tls)
     server.start()
     try:
@@ -61,7 +61,7 @@ def base_station_server(
 ) -> Iterator[tuple[str, BaseStationService]]:
     svc = BaseStationService(**svc_kw)
     server = make_server(max_workers=2)
-    pbg.add_BaseStationServicer_to_server(svc, server)  # type: ignore[no-untyped-call]
+    pbg.add_BaseStationServicer_to_server(svc, server)
     port = bind(server, "127.0.0.1:0", tls=tls)
     server.start()
     try:
@@ -72,7 +72,7 @@ def base_station_server(
 
 
 def coordinator_stub(target: str, tls: FleetTLS | None = None) -> Any:
-    return pbg.CoordinatorStub(make_channel(target, tls=tls))  # type: ignore[no-untyped-call]
+    return pbg.CoordinatorStub(make_channel(target, tls=tls))
 
 
 def submit_msg(

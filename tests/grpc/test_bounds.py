@@ -117,7 +117,7 @@ def test_hover_plan_lost_drone_and_loads_are_checked() -> None:
         hover_planner=lambda c_ids: {c: PARADISE for c in c_ids}, known_drones=roster
     ) as (target, svc):
         with make_channel(target) as ch:
-            stub = pbg.BaseStationStub(ch)  # type: ignore[no-untyped-call]
+            stub = pbg.BaseStationStub(ch)
             many = pb.HoverPlanRequest(c_ids=[f"cd{i}" for i in range(10_000)])
             code, why = _code(stub.HoverPlan, many)
             assert code is grpc.StatusCode.INVALID_ARGUMENT
@@ -168,12 +168,12 @@ def test_plaintext_heartbeats_refuse_strangers_and_absurd_terms() -> None:
         load_fn=lambda: 0.0,
     )
     server = make_server(max_workers=2)
-    pbg.add_CoordinatorServicer_to_server(FleetHeartbeatServicer(node), server)  # type: ignore[no-untyped-call]
+    pbg.add_CoordinatorServicer_to_server(FleetHeartbeatServicer(node), server)  # type: ignore[abstract]
     port = bind(server, "127.0.0.1:0")
     server.start()
     try:
         with make_channel(f"127.0.0.1:{port}") as ch:
-            stub = pbg.CoordinatorStub(ch)  # type: ignore[no-untyped-call]
+            stub = pbg.CoordinatorStub(ch)
             huge = pb.HeartbeatRequest(
                 sender_id="cd0", term=2**64 - 1, loads=[pb.CdLoad(c_id="cd0", load_m=0.0)]
             )

@@ -114,12 +114,12 @@ def test_base_station_calls_are_checked(certs: Path) -> None:
     ):
         with make_channel(target, tls=tls(certs, "sd0")) as ch:
             with pytest.raises(grpc.RpcError) as e:
-                pbg.BaseStationStub(ch).ReportLostDrone(  # type: ignore[no-untyped-call]
+                pbg.BaseStationStub(ch).ReportLostDrone(
                     pb.LostDrone(drone_id="cd1", role="cd", reported_by="sd0"), timeout=5
                 )
             assert e.value.code() is grpc.StatusCode.PERMISSION_DENIED
         with make_channel(target, tls=tls(certs, "cd0")) as ch:
-            stub = pbg.BaseStationStub(ch)  # type: ignore[no-untyped-call]
+            stub = pbg.BaseStationStub(ch)
             with pytest.raises(grpc.RpcError) as e2:
                 stub.ReportLostDrone(
                     pb.LostDrone(drone_id="cd1", role="cd", reported_by="cd1"), timeout=5

@@ -106,7 +106,7 @@ def test_no_way_out_reaches_the_base_station_with_the_position(coordinator: Coor
     cd = coordinator
     bs = BaseStationService()
     server = make_server(max_workers=2)
-    pbg.add_BaseStationServicer_to_server(bs, server)  # type: ignore[no-untyped-call]
+    pbg.add_BaseStationServicer_to_server(bs, server)
     port = bind(server, "127.0.0.1:0")
     server.start()
     client = GrpcBaseStation(f"127.0.0.1:{port}", c_id=cd.c_id)
@@ -141,7 +141,7 @@ def test_drone_fire_reports_become_a_version_that_reroutes_over_grpc(
     rr = Rerouter(cd, lookahead_s=())
     service = CoordinatorService(cd, on_perimeter=rr.on_update_perimeter)
     server = make_server(max_workers=2)
-    pbg.add_CoordinatorServicer_to_server(service, server)  # type: ignore[no-untyped-call]
+    pbg.add_CoordinatorServicer_to_server(service, server)
     port = bind(server, "127.0.0.1:0")
     server.start()
     try:
@@ -165,7 +165,7 @@ def test_drone_fire_reports_become_a_version_that_reroutes_over_grpc(
         assert route_blocked(rest, new, margin_m=0.0)
         with make_channel(f"127.0.0.1:{port}") as ch:
             ack = pbg.CoordinatorStub(ch).UpdatePerimeter(
-                pb.UpdatePerimeterRequest(  # type: ignore[no-untyped-call]
+                pb.UpdatePerimeterRequest(
                     version_id=new.version_id, geojson=json.dumps(new.to_feature())
                 ),
                 timeout=30,

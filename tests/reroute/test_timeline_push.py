@@ -33,7 +33,7 @@ def test_timeline_versions_reach_the_cd_in_order_on_the_mission_clock(
     rr = Rerouter(cd, lookahead_s=())
     server = make_server(max_workers=2)
     pbg.add_CoordinatorServicer_to_server(
-        CoordinatorService(cd, on_perimeter=rr.on_update_perimeter),  # type: ignore[no-untyped-call]
+        CoordinatorService(cd, on_perimeter=rr.on_update_perimeter),
         server,
     )
     port = bind(server, "127.0.0.1:0")
@@ -86,7 +86,7 @@ def test_emulate_timeline_pushes_every_camp_fire_version_and_reports_them(
     rr = Rerouter(cd)
     server = make_server(max_workers=2)
     pbg.add_CoordinatorServicer_to_server(
-        CoordinatorService(cd, on_perimeter=rr.on_update_perimeter),  # type: ignore[no-untyped-call]
+        CoordinatorService(cd, on_perimeter=rr.on_update_perimeter),
         server,
     )
     port = bind(server, "127.0.0.1:0")
