@@ -6,7 +6,7 @@ import json
 import math
 import uuid
 from collections.abc import Mapping, Sequence
-from typing import Any
+from typing import Any, Protocol
 
 from companion.store.base import LatLon, Request, RequestStatus, StaleOwner, StoreError
 
@@ -28,6 +28,84 @@ def stamps_to_json(stamps: dict[str, float]) -> str:
 
 def stamps_from_json(text: str | None) -> dict[str, float]:
     return {str(k): float(v) for k, v in json.loads(text).items()} if text else {}
+
+
+def request_fields(r: Request) -> dict[str, Any]:
+    """``r`` as the flat values every backend stores, by field name (lists and stamps as JSON).
+
+    A backend writes them in its own column order; :func:`request_from_fields` reads them back.
+    """
+    f = r.lambda_f
+    return {
+        "r_id": r.r_id,
+        "epoch": int(r.epoch),
+        "t_d_s": float(r.t_d_s),
+        "t_e_s": r.t_e_s,
+        "lambda_d_lat": float(r.lambda_d[0]),
+        "lambda_d_lon": float(r.lambda_d[1]),
+        "lambda_s": latlons_to_json(r.lambda_s),
+        "s_id": r.s_id,
+        "c_id_e": r.c_id_e,
+        "c_id_p": r.c_id_p,
+        "lambda_esc": latlons_to_json(r.lambda_esc),
+        "lambda_f_lat": None if f is None else float(f[0]),
+        "lambda_f_lon": None if f is None else float(f[1]),
+        "t_f_s": r.t_f_s,
+        "ind": int(r.ind),
+        "len_m": float(r.len_m),
+        "status": r.status.value,
+        "safe_zone_id": r.safe_zone_id,
+        "reroutes": int(r.reroutes),
+        "stamps": stamps_to_json(r.stamps),
+        "travel_mode": r.travel_mode,
+    }
+
+
+class Fields(Protocol):
+    """Stored fields by name: a dict, or a ``sqlite3.Row``."""
+
+    def __getitem__(self, key: str, /) -> Any: ...
+
+
+def _optional(d: Fields, key: str) -> Any:
+    # a field added after the first schema: absent from older rows (sqlite3.Row: IndexError)
+    try:
+        return d[key]
+    except (KeyError, IndexError):
+        return None
+
+
+def request_from_fields(
+    d: Fields,
+    *,
+    r_id: str | None = None,
+    epoch: int | None = None,
+    c_id_p: str | None = None,
+) -> Request:
+    """The request stored as :func:`request_fields` ``d``; ``r_id``, ``epoch``, ``c_id_p``
+    given when the backend keeps ownership apart (IoTDB's owner log)."""
+    f_lat = d["lambda_f_lat"]
+    return Request(
+        r_id=str(d["r_id"]) if r_id is None else r_id,
+        t_d_s=float(d["t_d_s"]),
+        t_e_s=d["t_e_s"],
+        lambda_d=(float(d["lambda_d_lat"]), float(d["lambda_d_lon"])),
+        lambda_s=latlons_from_json(d["lambda_s"]),
+        s_id=str(d["s_id"]),
+        c_id_e=str(d["c_id_e"]),
+        c_id_p=str(d["c_id_p"]) if c_id_p is None else c_id_p,
+        lambda_esc=latlons_from_json(d["lambda_esc"]),
+        lambda_f=None if f_lat is None else (float(f_lat), float(d["lambda_f_lon"])),
+        t_f_s=d["t_f_s"],
+        ind=int(d["ind"]),
+        len_m=float(d["len_m"]),
+        status=check_status(d["status"]),
+        safe_zone_id=d["safe_zone_id"],
+        epoch=int(d["epoch"]) if epoch is None else epoch,
+        reroutes=int(d["reroutes"]),
+        stamps=stamps_from_json(d["stamps"]),
+        travel_mode=_optional(d, "travel_mode") or None,
+    )
 
 
 def validate(request: Request) -> None:

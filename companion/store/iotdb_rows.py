@@ -23,10 +23,8 @@ from typing import Any, NamedTuple
 from companion.store.base import Request, RequestStatus
 from companion.store.codec import (
     check_status,
-    latlons_from_json,
-    latlons_to_json,
-    stamps_from_json,
-    stamps_to_json,
+    request_fields,
+    request_from_fields,
 )
 
 # TSDataType codes of the client (iotdb.utils.IoTDBConstants.TSDataType).
@@ -286,53 +284,10 @@ def history_rows(updates: Iterable[DataRow]) -> list[DataRow]:
 
 def request_from_doc(r_id: str, epoch: int, c_id_p: str, d: dict[str, Any]) -> Request:
     """The tuple from a doc row's fields (``d``, an update's merged in) and its ownership."""
-    f_lat = d["lambda_f_lat"]
-    return Request(
-        r_id=r_id,
-        t_d_s=float(d["t_d_s"]),
-        t_e_s=d["t_e_s"],
-        lambda_d=(float(d["lambda_d_lat"]), float(d["lambda_d_lon"])),
-        lambda_s=latlons_from_json(d["lambda_s"]),
-        s_id=str(d["s_id"]),
-        c_id_e=str(d["c_id_e"]),
-        c_id_p=c_id_p,
-        lambda_esc=latlons_from_json(d["lambda_esc"]),
-        lambda_f=None if f_lat is None else (float(f_lat), float(d["lambda_f_lon"])),
-        t_f_s=d["t_f_s"],
-        ind=int(d["ind"]),
-        len_m=float(d["len_m"]),
-        status=check_status(d["status"]),
-        safe_zone_id=d["safe_zone_id"],
-        epoch=epoch,
-        reroutes=int(d["reroutes"]),
-        stamps=stamps_from_json(d["stamps"]),
-        travel_mode=d.get("travel_mode") or None,
-    )
+    return request_from_fields(d, r_id=r_id, epoch=epoch, c_id_p=c_id_p)
 
 
 def doc_values(r: Request) -> list[Any]:
     """A put's ``doc_log`` field values, in ``DOC_FIELDS`` order."""
-    f = r.lambda_f
-    return [
-        r.r_id,
-        int(r.epoch),
-        float(r.t_d_s),
-        r.t_e_s,
-        float(r.lambda_d[0]),
-        float(r.lambda_d[1]),
-        latlons_to_json(r.lambda_s),
-        r.s_id,
-        r.c_id_e,
-        r.c_id_p,
-        latlons_to_json(r.lambda_esc),
-        float(r.len_m),
-        r.safe_zone_id,
-        int(r.reroutes),
-        stamps_to_json(r.stamps),
-        r.status.value,
-        int(r.ind),
-        r.t_f_s,
-        None if f is None else float(f[0]),
-        None if f is None else float(f[1]),
-        r.travel_mode,
-    ]
+    f = request_fields(r)
+    return [f[name] for name, _ in DOC_FIELDS]

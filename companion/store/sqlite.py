@@ -30,11 +30,9 @@ from companion.store.codec import (
     check_put,
     check_status,
     flatten_moves,
-    latlons_from_json,
-    latlons_to_json,
     reassign_action,
-    stamps_from_json,
-    stamps_to_json,
+    request_fields,
+    request_from_fields,
     validate,
 )
 from companion.store.memory import ProgressRow
@@ -103,55 +101,12 @@ COLUMNS = (
 
 
 def _row(r: Request) -> tuple[object, ...]:
-    f = r.lambda_f
-    return (
-        r.r_id,
-        float(r.t_d_s),
-        r.t_e_s,
-        float(r.lambda_d[0]),
-        float(r.lambda_d[1]),
-        latlons_to_json(r.lambda_s),
-        r.s_id,
-        r.c_id_e,
-        r.c_id_p,
-        latlons_to_json(r.lambda_esc),
-        None if f is None else float(f[0]),
-        None if f is None else float(f[1]),
-        r.t_f_s,
-        int(r.ind),
-        float(r.len_m),
-        r.status.value,
-        r.safe_zone_id,
-        int(r.epoch),
-        int(r.reroutes),
-        stamps_to_json(r.stamps),
-        r.travel_mode,
-    )
+    f = request_fields(r)
+    return tuple(f[c] for c in COLUMNS)
 
 
 def _request(row: sqlite3.Row) -> Request:
-    f_lat, f_lon = row["lambda_f_lat"], row["lambda_f_lon"]
-    return Request(
-        r_id=row["r_id"],
-        t_d_s=row["t_d_s"],
-        t_e_s=row["t_e_s"],
-        lambda_d=(row["lambda_d_lat"], row["lambda_d_lon"]),
-        lambda_s=latlons_from_json(row["lambda_s"]),
-        s_id=row["s_id"],
-        c_id_e=row["c_id_e"],
-        c_id_p=row["c_id_p"],
-        lambda_esc=latlons_from_json(row["lambda_esc"]),
-        lambda_f=None if f_lat is None else (f_lat, f_lon),
-        t_f_s=row["t_f_s"],
-        ind=row["ind"],
-        len_m=row["len_m"],
-        status=check_status(row["status"]),
-        safe_zone_id=row["safe_zone_id"],
-        epoch=row["epoch"],
-        reroutes=row["reroutes"],
-        stamps=stamps_from_json(row["stamps"]),
-        travel_mode=row["travel_mode"],
-    )
+    return request_from_fields(row)
 
 
 # Columns added after the first schema: a file written before them gets them on open (NULL in
