@@ -71,7 +71,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, replace
 from typing import Any
 
-from missions.items import MissionItem, MissionType
+from missions.items import GLOBAL_FRAMES, MissionItem, MissionType
 from missions.mavlink.errors import (
     MissionDownloadError,
     MissionUploadError,
@@ -154,11 +154,17 @@ class _Rto:
         return min(p.item_timeout_s, max(p.min_item_timeout_s, self._srtt + 4 * self._var))
 
 
-def _item_from_msg(m: Any, mission_type: MissionType) -> MissionItem:
-    if (
-        m.get_type() == "MISSION_ITEM"
-    ):  # a vehicle that ignored REQUEST_INT: convert losslessly enough
-        x, y = (round(m.x * 1e7), round(m.y * 1e7)) if m.frame != 2 else (int(m.x), int(m.y))
+def item_from_msg(m: Any, mission_type: MissionType) -> MissionItem:
+    """The :class:`MissionItem` of a ``MISSION_ITEM_INT`` or ``MISSION_ITEM`` message.
+
+    Both ends use it: this engine on what a vehicle sends back, the SITL on what it is sent.
+    ``MISSION_ITEM`` (a vehicle that ignored REQUEST_INT) carries degrees as floats: a global
+    frame's are turned into 1e-7 degree integers, any other frame's x, y are rounded as they are.
+    """
+    if m.get_type() == "MISSION_ITEM":
+        glob = int(m.frame) in GLOBAL_FRAMES
+        k = 1e7 if glob else 1.0
+        x, y = round(float(m.x) * k), round(float(m.y) * k)
     else:
         x, y = int(m.x), int(m.y)
     return MissionItem(
@@ -525,7 +531,7 @@ class MissionProtocol:
                     )
                 continue
             if t in ("MISSION_ITEM_INT", "MISSION_ITEM") and int(m.seq) == seq:
-                return _item_from_msg(m, mission_type)
+                return item_from_msg(m, mission_type)
 
     # -- clear ---------------------------------------------------------------
     async def clear(self, *, mission_type: MissionType = MissionType.MISSION) -> None:

@@ -7,29 +7,16 @@ from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
-from missions.items import (
-    MAV_FRAME_GLOBAL,
-    MAV_FRAME_GLOBAL_INT,
-    MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-)
+from missions.items import INT_TO_PLAIN_FRAME
 from missions.jsontext import loads_bounded
 from missions.missionfiles.model import MissionFileError
 
-MAV_FRAME_GLOBAL_TERRAIN_ALT = 10
-MAV_FRAME_GLOBAL_TERRAIN_ALT_INT = 11
-_TO_FILE = {
-    MAV_FRAME_GLOBAL_INT: MAV_FRAME_GLOBAL,
-    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: MAV_FRAME_GLOBAL_TERRAIN_ALT,
-}
-_FROM_FILE = {v: k for k, v in _TO_FILE.items()}
-GLOBAL_FRAMES = frozenset(_TO_FILE) | frozenset(_FROM_FILE)
+_FROM_FILE = {v: k for k, v in INT_TO_PLAIN_FRAME.items()}
 
 
 def file_frame(frame: int) -> int:
     """The frame number files use for in-memory (``_INT``) frame ``frame``."""
-    return _TO_FILE.get(frame, frame)
+    return INT_TO_PLAIN_FRAME.get(frame, frame)
 
 
 def mem_frame(frame: int) -> int:

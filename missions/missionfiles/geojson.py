@@ -10,11 +10,11 @@ from typing import Any
 
 from missions.fence import Fence
 from missions.items import (
+    GLOBAL_FRAMES,
     MissionItem,
     deg_to_e7,
 )
 from missions.missionfiles.fields import (
-    GLOBAL_FRAMES,
     deg,
     get_field,
     latlon_field,

@@ -10,13 +10,13 @@ from typing import Any
 
 from missions.fence import Fence
 from missions.items import (
+    GLOBAL_FRAMES,
     MAV_CMD_NAV_WAYPOINT,
     MAV_FRAME_GLOBAL_INT,
     MissionItem,
     deg_to_e7,
 )
 from missions.missionfiles.fields import (
-    GLOBAL_FRAMES,
     deg,
     file_frame,
     get_field,

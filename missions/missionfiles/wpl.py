@@ -7,10 +7,11 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from missions.items import (
+    GLOBAL_FRAMES,
     MissionItem,
     deg_to_e7,
 )
-from missions.missionfiles.fields import GLOBAL_FRAMES, deg, file_frame, mem_frame, num_text
+from missions.missionfiles.fields import deg, file_frame, mem_frame, num_text
 from missions.missionfiles.model import MissionFile, MissionFileError
 
 WPL_HEADER = "QGC WPL 110"

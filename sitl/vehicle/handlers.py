@@ -102,12 +102,8 @@ def h_mission_count(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
     v.missions.handle_count(msg, chan, now)
 
 
-def h_mission_item_int(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
-    v.missions.handle_item(msg, chan, now, is_int=True)
-
-
 def h_mission_item(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
-    v.missions.handle_item(msg, chan, now, is_int=False)
+    v.missions.handle_item(msg, chan, now)  # MISSION_ITEM_INT or MISSION_ITEM
 
 
 def h_mission_request_list(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
@@ -354,7 +350,7 @@ HANDLERS: dict[int, Any] = {
     L.MAVLINK_MSG_ID_TIMESYNC: h_timesync,
     L.MAVLINK_MSG_ID_SET_MODE: h_set_mode,
     L.MAVLINK_MSG_ID_MISSION_COUNT: h_mission_count,
-    L.MAVLINK_MSG_ID_MISSION_ITEM_INT: h_mission_item_int,
+    L.MAVLINK_MSG_ID_MISSION_ITEM_INT: h_mission_item,
     L.MAVLINK_MSG_ID_MISSION_ITEM: h_mission_item,
     L.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: h_mission_request_list,
     L.MAVLINK_MSG_ID_MISSION_REQUEST_INT: h_mission_request_int,

@@ -6,9 +6,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from missions.items import MissionItem, MissionType
+from missions.items import GLOBAL_FRAMES, MissionItem, MissionType
 from sitl.vehicle import streams
-from sitl.vehicle.missionserver import GLOBAL_FRAMES
 from sitl.vehicle.modes import (
     AUTO,
     DO_CHANGE_SPEED,

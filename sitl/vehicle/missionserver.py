@@ -30,7 +30,8 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-from missions.items import MissionItem, MissionType
+from missions.items import GLOBAL_FRAMES, INT_TO_PLAIN_FRAME, MissionItem, MissionType
+from missions.mavlink.mission_protocol import item_from_msg
 from missions.mavlink.stored_fields import ARDUPILOT, INT
 
 # MAV_MISSION_RESULT
@@ -45,8 +46,6 @@ INVALID_SEQUENCE = 13
 DENIED = 14
 OPERATION_CANCELLED = 15
 
-GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-INT_TO_PLAIN_FRAME = {5: 0, 6: 3, 11: 10}
 KNOWN_FRAMES = frozenset(
     {0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21}
 )
@@ -164,7 +163,7 @@ class MissionServer:
         self.store.uploads[mtype] = up
         self._request(up, mtype, now)
 
-    def handle_item(self, msg: Any, chan: Any, now: float, *, is_int: bool) -> None:
+    def handle_item(self, msg: Any, chan: Any, now: float) -> None:
         mtype = _mtype(msg)
         sender = (msg.get_srcSystem(), msg.get_srcComponent())
         up = self.store.uploads.get(mtype) if mtype is not None else None
@@ -180,7 +179,7 @@ class MissionServer:
         if sender != up.sender:
             self._ack(sender, chan, mtype, DENIED)
             return
-        item, err = _to_item(msg, mtype, is_int=is_int)
+        item, err = _to_item(msg, mtype)
         if err != ACCEPTED or item is None:
             self.store.uploads.pop(mtype, None)
             self._ack(sender, chan, mtype, err)
@@ -286,7 +285,7 @@ def _mtype(msg: Any) -> MissionType | None:
         return None
 
 
-def _to_item(msg: Any, mtype: MissionType, *, is_int: bool) -> tuple[MissionItem | None, int]:
+def _to_item(msg: Any, mtype: MissionType) -> tuple[MissionItem | None, int]:
     frame = int(msg.frame)
     cmd = int(msg.command)
     if frame not in KNOWN_FRAMES:
@@ -297,33 +296,12 @@ def _to_item(msg: Any, mtype: MissionType, *, is_int: bool) -> tuple[MissionItem
         return None, UNSUPPORTED
     if mtype is MissionType.MISSION and cmd not in MISSION_COMMANDS and int(msg.seq) != 0:
         return None, UNSUPPORTED
-    glob = frame in GLOBAL_FRAMES
-    if is_int:
-        x, y = int(msg.x), int(msg.y)
-    elif glob:
-        x, y = round(float(msg.x) * 1e7), round(float(msg.y) * 1e7)
-    else:
-        x, y = round(float(msg.x)), round(float(msg.y))
-    if glob and not (mtype is MissionType.MISSION and int(msg.seq) == 0):
-        if not -900_000_000 <= x <= 900_000_000:
+    item = item_from_msg(msg, mtype)
+    if frame in GLOBAL_FRAMES and not (mtype is MissionType.MISSION and item.seq == 0):
+        if not -900_000_000 <= item.x <= 900_000_000:
             return None, INVALID_PARAM5_X
-        if not -1_800_000_000 <= y <= 1_800_000_000:
+        if not -1_800_000_000 <= item.y <= 1_800_000_000:
             return None, INVALID_PARAM6_Y
-    item = MissionItem(
-        seq=int(msg.seq),
-        command=cmd,
-        frame=frame,
-        current=int(msg.current),
-        autocontinue=int(msg.autocontinue),
-        param1=float(msg.param1),
-        param2=float(msg.param2),
-        param3=float(msg.param3),
-        param4=float(msg.param4),
-        x=x,
-        y=y,
-        z=float(msg.z),
-        mission_type=mtype,
-    )
     return as_stored(item), ACCEPTED
 
 
