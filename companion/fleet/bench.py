@@ -15,7 +15,7 @@ from __future__ import annotations
 import random
 import statistics
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from typing import Any
 
 from tqdm import tqdm
@@ -67,6 +67,33 @@ def synthetic_request(
         r.t_f_s = t_wall_s
         r.safe_zone_id = "sz1"
     return r
+
+
+def person_probability(t_s: float, duration_s: float) -> float:
+    """§7: a frame shows a person with probability 0.8 at the start, falling linearly to 0.2
+    by ``duration_s``."""
+    return 0.8 - 0.6 * min(1.0, max(0.0, t_s / duration_s))
+
+
+def new_requests(
+    rng: random.Random,
+    *,
+    expected: float,
+    owners: Sequence[str],
+    t_wall_s: float,
+    loads: dict[str, float],
+) -> list[Request]:
+    """This second's new ACTIVE requests: ``expected``'s whole part, plus one more with its
+    fraction's probability, each owned by a CD drawn from ``owners`` (``loads`` gains each
+    route length)."""
+    n = int(expected) + (1 if rng.random() < expected - int(expected) else 0)
+    fresh = []
+    for _k in range(n):
+        owner = rng.choice(owners)
+        r = synthetic_request(rng, owner=owner, status=RequestStatus.ACTIVE, t_wall_s=t_wall_s)
+        fresh.append(r)
+        loads[owner] = loads.get(owner, 0.0) + r.len_m
+    return fresh
 
 
 def fill_store(

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from companion.fleet.bench import synthetic_request
+from companion.fleet.bench import new_requests, person_probability
 from companion.fleet.grpc_adapter import beat_to_pb, reply_to_pb
 from companion.fleet.heartbeat import (
     Beat,
@@ -98,10 +98,6 @@ class ScaleRow:
 
     def as_dict(self) -> dict[str, Any]:
         return {**asdict(self), "drones": self.drones, "mode": self.mode}
-
-
-def _person_probability(t_s: float, duration_s: float) -> float:
-    return 0.8 - 0.6 * min(1.0, max(0.0, t_s / duration_s))
 
 
 @dataclass
@@ -229,17 +225,14 @@ def run_size(
             dead.add(victim)
             fleet.kill(victim)
             killed_at = t
-        expected = n_sd / 2.0 * _person_probability(t, duration_s)
-        n_new = int(expected) + (1 if rng.random() < expected - int(expected) else 0)
         live = [c for c in cds if c not in dead]
-        fresh = []
-        for _k in range(n_new):
-            owner = rng.choice(live)
-            r = synthetic_request(
-                rng, owner=owner, status=RequestStatus.ACTIVE, t_wall_s=clock.wall()
-            )
-            fresh.append(r)
-            loads[owner] = loads.get(owner, 0.0) + r.len_m
+        fresh = new_requests(
+            rng,
+            expected=n_sd / 2.0 * person_probability(t, duration_s),
+            owners=live,
+            t_wall_s=clock.wall(),
+            loads=loads,
+        )
         total += len(fresh)
         # Each CD's group commit (companion.cd.writer): its write-ahead rows, then its routed ones.
         by_cd: dict[str, list[Any]] = {}

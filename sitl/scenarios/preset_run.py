@@ -29,7 +29,7 @@ from typing import Any
 
 from tqdm import tqdm
 
-from companion.fleet.bench import synthetic_request
+from companion.fleet.bench import new_requests, person_probability
 from companion.fleet.heartbeat import HeartbeatConfig
 from companion.fleet.local import LocalFleet
 from companion.fleet.membership import CdLoss
@@ -56,11 +56,6 @@ class PresetRun:
     roles: list[str] = field(default_factory=list)
     # The store path of intake per request (write-ahead put + routed put, real wall ms).
     intake_store_ms: dict[str, Any] = field(default_factory=dict)
-
-
-def person_probability(t_s: float, duration_s: float) -> float:
-    """§7: 0.8 at the start, falling linearly to 0.2 by the end."""
-    return 0.8 - 0.6 * min(1.0, max(0.0, t_s / duration_s))
 
 
 def run_preset(
@@ -166,18 +161,12 @@ def run_preset(
         sched.run_due()
         # One frame every 2 s per SD, a person with probability p(t); thinned by rate_scale.
         expected = n_sd / 2.0 * person_probability(t, horizon) * rate_scale
-        n_new = int(expected) + (1 if rng.random() < expected - int(expected) else 0)
         # SDs submit to a CD they can reach; a dead or cut-off CD's share goes to the others.
         live = [c for c in cds if c not in dead and fleet.network.can_talk(c, "sd")]
-        fresh = []
-        for _k in range(n_new):
-            owner = rng.choice(live)
-            r = synthetic_request(
-                rng, owner=owner, status=RequestStatus.ACTIVE, t_wall_s=clock.wall()
-            )
-            fresh.append(r)
-            loads[owner] = loads.get(owner, 0.0) + r.len_m
-            total += 1
+        fresh = new_requests(
+            rng, expected=expected, owners=live, t_wall_s=clock.wall(), loads=loads
+        )
+        total += len(fresh)
         # A CD's store path for each request, committed as a group (companion.cd.writer does it
         # live): the write-ahead PENDING row before the SD is acknowledged, then the routed one.
         t_w = time.perf_counter()
