@@ -110,6 +110,26 @@ def loiter_unlimited_item(
     )
 
 
+def _opening(
+    *,
+    home_latlon: tuple[float, float],
+    home_alt_m: float,
+    takeoff: bool,
+    alt_m: float,
+    speed_mps: float,
+) -> list[MissionItem]:
+    """How every mission of ours starts: home, takeoff from it (unless airborne), speed."""
+    items = [home_item(lat_deg=home_latlon[0], lon_deg=home_latlon[1], alt_m=home_alt_m)]
+    if takeoff:
+        items.append(
+            takeoff_item(
+                seq=len(items), lat_deg=home_latlon[0], lon_deg=home_latlon[1], alt_m=alt_m
+            )
+        )
+    items.append(speed_item(seq=len(items), speed_mps=speed_mps))
+    return items
+
+
 def sd_mission_items(
     *,
     home_latlon: tuple[float, float],
@@ -125,14 +145,13 @@ def sd_mission_items(
     re-partition after a loss): home, speed, waypoints, RTL.
     """
     _check_alt(alt_m, "survey altitude")
-    items = [home_item(lat_deg=home_latlon[0], lon_deg=home_latlon[1], alt_m=home_alt_m)]
-    if takeoff:
-        items.append(
-            takeoff_item(
-                seq=len(items), lat_deg=home_latlon[0], lon_deg=home_latlon[1], alt_m=alt_m
-            )
-        )
-    items.append(speed_item(seq=len(items), speed_mps=speed_mps))
+    items = _opening(
+        home_latlon=home_latlon,
+        home_alt_m=home_alt_m,
+        takeoff=takeoff,
+        alt_m=alt_m,
+        speed_mps=speed_mps,
+    )
     if len(route_latlon):
         # vectorised degE7 rounding: numpy and round() both round half to even, as deg_to_e7 does
         e7 = (
@@ -167,14 +186,13 @@ def cd_mission_items(
     home_alt_m: float = 0.0,
 ) -> list[MissionItem]:
     """A coordinator drone's mission: home, takeoff, speed, loiter unlimited at the hover point."""
-    items = [home_item(lat_deg=home_latlon[0], lon_deg=home_latlon[1], alt_m=home_alt_m)]
-    if takeoff:
-        items.append(
-            takeoff_item(
-                seq=len(items), lat_deg=home_latlon[0], lon_deg=home_latlon[1], alt_m=alt_m
-            )
-        )
-    items.append(speed_item(seq=len(items), speed_mps=speed_mps))
+    items = _opening(
+        home_latlon=home_latlon,
+        home_alt_m=home_alt_m,
+        takeoff=takeoff,
+        alt_m=alt_m,
+        speed_mps=speed_mps,
+    )
     items.append(
         loiter_unlimited_item(
             seq=len(items), lat_deg=hover_latlon[0], lon_deg=hover_latlon[1], alt_m=alt_m
