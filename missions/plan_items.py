@@ -111,9 +111,9 @@ def loiter_unlimited_item(
 
 
 def _opening(
-    *,
     home_latlon: tuple[float, float],
     home_alt_m: float,
+    *,
     takeoff: bool,
     alt_m: float,
     speed_mps: float,
@@ -145,13 +145,7 @@ def sd_mission_items(
     re-partition after a loss): home, speed, waypoints, RTL.
     """
     _check_alt(alt_m, "survey altitude")
-    items = _opening(
-        home_latlon=home_latlon,
-        home_alt_m=home_alt_m,
-        takeoff=takeoff,
-        alt_m=alt_m,
-        speed_mps=speed_mps,
-    )
+    items = _opening(home_latlon, home_alt_m, takeoff=takeoff, alt_m=alt_m, speed_mps=speed_mps)
     if len(route_latlon):
         # vectorised degE7 rounding: numpy and round() both round half to even, as deg_to_e7 does
         e7 = (
@@ -186,13 +180,7 @@ def cd_mission_items(
     home_alt_m: float = 0.0,
 ) -> list[MissionItem]:
     """A coordinator drone's mission: home, takeoff, speed, loiter unlimited at the hover point."""
-    items = _opening(
-        home_latlon=home_latlon,
-        home_alt_m=home_alt_m,
-        takeoff=takeoff,
-        alt_m=alt_m,
-        speed_mps=speed_mps,
-    )
+    items = _opening(home_latlon, home_alt_m, takeoff=takeoff, alt_m=alt_m, speed_mps=speed_mps)
     items.append(
         loiter_unlimited_item(
             seq=len(items), lat_deg=hover_latlon[0], lon_deg=hover_latlon[1], alt_m=alt_m
