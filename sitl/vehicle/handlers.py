@@ -14,7 +14,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink2
 
 from sitl.vehicle import mission_exec as mexec
 from sitl.vehicle import params as vparams
-from sitl.vehicle import streams
+from sitl.vehicle import streams, telemetry
 from sitl.vehicle.modes import (
     ACCEPTED,
     ARMABLE_MODES,
@@ -50,7 +50,7 @@ def h_request_data_stream(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
     sid = int(msg.req_stream_id)
     groups = [g for g in STREAM_GROUPS if g not in (13, 14)] if sid == 0 else [sid]
     for g in groups:
-        v._set_group_rate(g, rate, now)
+        telemetry.set_group_rate(v, g, rate, now)
         for name, gid in vparams.STREAM_PARAMS.items():
             if gid == g:
                 v.params[f"MAV1_{name}"].value = round(rate)
@@ -68,7 +68,7 @@ def h_param_request_read(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
             return  # ArduPilot stays silent on an unknown name
         idx = v._param_index[name]
     if 0 <= idx < len(v.param_list):
-        v.send(v._param_value(idx), chan)
+        v.send(telemetry.param_value(v, idx), chan)
 
 
 def h_param_set(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
@@ -81,10 +81,10 @@ def h_param_set(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
         val = float(round(val))
     p.value = val
     if name.startswith("MAV1_") and name[5:] in vparams.STREAM_PARAMS:
-        v._set_group_rate(vparams.STREAM_PARAMS[name[5:]], val, now)
+        telemetry.set_group_rate(v, vparams.STREAM_PARAMS[name[5:]], val, now)
     elif name == "WPNAV_SPEED":
         v._speed_mps = val / 100.0
-    v.send(v._param_value(v._param_index[name]))
+    v.send(telemetry.param_value(v, v._param_index[name]))
 
 
 def h_timesync(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
@@ -102,12 +102,8 @@ def h_mission_count(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
     v.missions.handle_count(msg, chan, now)
 
 
-def h_mission_item_int(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
-    v.missions.handle_item(msg, chan, now, is_int=True)
-
-
 def h_mission_item(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
-    v.missions.handle_item(msg, chan, now, is_int=False)
+    v.missions.handle_item(msg, chan, now)  # MISSION_ITEM_INT or MISSION_ITEM
 
 
 def h_mission_request_list(v: Vehicle, msg: Any, chan: Any, now: float) -> None:
@@ -188,7 +184,7 @@ def command(
         if mid not in streams.BUILDERS:
             result = FAILED
         else:
-            v._set_interval(mid, 0.0 if iv < 0 else (iv / 1e6 if iv > 0 else 0.0), now)
+            telemetry.set_interval(v, mid, 0.0 if iv < 0 else (iv / 1e6 if iv > 0 else 0.0), now)
             result = ACCEPTED
     elif cmd == L.MAV_CMD_GET_MESSAGE_INTERVAL:
         mid = int(p[0])
@@ -354,7 +350,7 @@ HANDLERS: dict[int, Any] = {
     L.MAVLINK_MSG_ID_TIMESYNC: h_timesync,
     L.MAVLINK_MSG_ID_SET_MODE: h_set_mode,
     L.MAVLINK_MSG_ID_MISSION_COUNT: h_mission_count,
-    L.MAVLINK_MSG_ID_MISSION_ITEM_INT: h_mission_item_int,
+    L.MAVLINK_MSG_ID_MISSION_ITEM_INT: h_mission_item,
     L.MAVLINK_MSG_ID_MISSION_ITEM: h_mission_item,
     L.MAVLINK_MSG_ID_MISSION_REQUEST_LIST: h_mission_request_list,
     L.MAVLINK_MSG_ID_MISSION_REQUEST_INT: h_mission_request_int,

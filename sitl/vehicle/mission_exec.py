@@ -6,9 +6,8 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from missions.items import MissionItem, MissionType
+from missions.items import GLOBAL_FRAMES, MissionItem, MissionType
 from sitl.vehicle import streams
-from sitl.vehicle.missionserver import GLOBAL_FRAMES
 from sitl.vehicle.modes import (
     AUTO,
     DO_CHANGE_SPEED,
@@ -67,7 +66,7 @@ def on_plan_change(v: Vehicle, mtype: MissionType) -> None:
                 start_mission(v, v.t_last)
             else:
                 v._nav = None
-                v._hold_here()
+                v.hold_here()
 
 
 def start_mission(v: Vehicle, now: float) -> None:
@@ -181,4 +180,4 @@ def mission_complete(v: Vehicle, now: float) -> None:
     if v.landed:
         v.disarm()
     else:
-        v._hold_here()
+        v.hold_here()
