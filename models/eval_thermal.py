@@ -8,7 +8,7 @@ native, and :class:`~companion.perception.tiling.TiledDetector`), so the figures
 
 AP50: all detections down to ``conf 0.001`` ranked, greedy IoU >= 0.5 matching per
 class, 101-point interpolated precision (as Ultralytics and COCO). Recall is at the
-operating threshold (``conf 0.25``, the product default). Ground truth: ``Person`` ->
+operating threshold (the product default, ``MODELS["thermal"].conf``: 0.15). Ground truth: ``Person`` ->
 person, ``Car`` and ``OtherVehicle`` -> car (models/train_thermal.py); ``Bicycle`` and
 ``DontCare`` are not scored. Groups come from the file name
 ``<day 0 / night 1>_<altitude m>_<camera angle deg>_0_<frame>.jpg``.
@@ -40,7 +40,7 @@ from models.ultra_env import sha256
 REPO = Path(__file__).resolve().parents[1]
 CLASSES = {0: "person", 1: "car"}
 REMAP: dict[int, int | None] = {0: 0, 1: 1, 2: None, 3: 1, 4: None}
-OPERATING_CONF = 0.25
+OPERATING_CONF = MODELS["thermal"].conf  # the product default: what `companion detect` reports
 SCORE_CONF = 0.001
 
 

@@ -87,7 +87,7 @@ def register(subparsers: Any) -> None:
         "--conf",
         type=number(lo=0, hi=1, what="a score threshold"),
         default=None,
-        help="score threshold in [0, 1] (default 0.25)",
+        help="score threshold in [0, 1] (default: 0.15 thermal, 0.25 person/fire)",
     )
     p.add_argument("--json", action="store_true", help="print a JSON list, one entry per image")
     p.set_defaults(func=_run)

@@ -39,6 +39,7 @@ class ModelSpec:
     pt_rebuild: str
     labels: dict[int, str]
     imgsz: int = 640  # the input size it does best at (the fire model was trained at 320)
+    conf: float = 0.25  # default score threshold (``--conf`` overrides)
     classifier: str | None = None
     classifier_rebuild: str = ""
 
@@ -80,6 +81,9 @@ MODELS: dict[str, ModelSpec] = {
         pt_rebuild="`/work/venv-train/bin/python models/train_thermal.py` (see models/thermal_yolo11n.md)",
         labels={0: "person", 1: "car"},
         imgsz=640,  # native: HIT-UAV frames are 640x512 and its people ~12x19 px
+        # Recall 0.762 at 0.15 against 0.682 at 0.25 on val (models/thermal_yolo11n.md): a missed
+        # person costs more than a false alarm, which the CD's dedup absorbs.
+        conf=0.15,
     ),
 }
 
@@ -225,7 +229,8 @@ def load_detector(
         Network input size (default: the model's own, 640 for person and thermal, 320 for fire, the
         size it was trained at; the fire model does badly at 640, see models/FIRE.md).
     conf
-        Score threshold (default 0.25).
+        Score threshold (default: the model's own, :attr:`ModelSpec.conf`: 0.15 for thermal,
+        0.25 for person and fire).
     folder
         Where the weights are (default :func:`models_dir`).
     threads
@@ -264,7 +269,7 @@ def load_detector(
         runner,
         name=model,
         imgsz=imgsz or spec.imgsz,
-        conf=0.25 if conf is None else conf,
+        conf=spec.conf if conf is None else conf,
         labels=spec.labels,
         pose_classifier=clf,
     )

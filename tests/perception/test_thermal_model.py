@@ -9,13 +9,14 @@ from __future__ import annotations
 
 import json
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 from perception_common import runner
 
 from companion.perception.base import POSE_UNSEEN
-from companion.perception.detectors import YoloDetector
+from companion.perception.detectors import MODELS, YoloDetector, load_detector
 from companion.perception.sources import read_image
 from companion.perception.tiling import TiledDetector
 from groundstation.cli import main
@@ -34,6 +35,7 @@ FRAMES = (
     "1_110_90_0_05936.jpg",
 )
 EMPTY = "1_90_80_0_08956.jpg"  # night, 80 deg, no person and no car
+DEFAULT_CONF = MODELS["thermal"].conf
 
 
 @pytest.fixture(scope="module")
@@ -63,26 +65,34 @@ def test_detect_cli_thermal_json(
 ) -> None:
     runner("thermal")  # skips when the ONNX is not built
     folder, _ = val
-    rc = main(["companion", "detect", "--model", "thermal", "--json", str(folder / FRAMES[0])])
-    assert rc == 0
-    (entry,) = json.loads(capsys.readouterr().out)
-    dets = entry["detections"]
-    people = [d for d in dets if d["label"] == "person"]
-    assert len(people) >= 6  # 12 people in this frame
-    assert {d["label"] for d in dets} <= {"person", "car"}
-    for d in people:
+
+    def people(*extra: str) -> list[dict[str, Any]]:
+        argv = ["companion", "detect", "--model", "thermal", *extra, "--json"]
+        assert main([*argv, str(folder / FRAMES[0])]) == 0
+        (entry,) = json.loads(capsys.readouterr().out)
+        assert {d["label"] for d in entry["detections"]} <= {"person", "car"}
+        return [d for d in entry["detections"] if d["label"] == "person"]
+
+    found = people()
+    assert len(found) >= 10  # 12 people in this frame
+    for d in found:
         # The same format as the pose model's people; no keypoints, pose unseen.
         assert set(d) == {"label", "conf", "box_xyxy", "keypoints", "pose_class"}
         assert d["keypoints"] is None and d["pose_class"] == POSE_UNSEEN
         x0, y0, x1, y1 = d["box_xyxy"]
-        assert 0 <= x0 < x1 <= 640 and 0 <= y0 < y1 <= 512 and d["conf"] >= 0.25
+        assert 0 <= x0 < x1 <= 640 and 0 <= y0 < y1 <= 512 and d["conf"] >= DEFAULT_CONF
+    # The thermal default is 0.15 (recall first): people scored 0.15-0.25 are reported ...
+    assert any(d["conf"] < 0.25 for d in found), [d["conf"] for d in found]
+    # ... and --conf still overrides it.
+    strict = people("--conf", "0.25")
+    assert strict and all(d["conf"] >= 0.25 for d in strict) and len(strict) < len(found)
 
 
 def test_finds_most_people_in_val_frames_with_few_false_alarms(
     val: tuple[Path, dict[str, dict[int, np.ndarray]]],
 ) -> None:
     folder, gt = val
-    det = YoloDetector(runner("thermal"), name="thermal", imgsz=640, conf=0.25)
+    det = YoloDetector(runner("thermal"), name="thermal", imgsz=640, conf=DEFAULT_CONF)
     recall, precision = _recall_precision(det, folder, gt)
     assert recall >= RECALL_MIN, recall
     assert precision >= PRECISION_MIN, precision
@@ -99,7 +109,7 @@ def test_tiles_enlarged_past_the_trained_scale_lose_people(
     The measured cost/gain of tiling (models/thermal_yolo11n.md): it must stay visible.
     """
     folder, gt = val
-    base = YoloDetector(runner("thermal"), name="thermal", imgsz=640, conf=0.25)
+    base = YoloDetector(runner("thermal"), name="thermal", imgsz=640, conf=DEFAULT_CONF)
     tiled = TiledDetector(base)
     recall_n, _ = _recall_precision(base, folder, gt)
     recall_t, _ = _recall_precision(tiled, folder, gt)
@@ -109,7 +119,15 @@ def test_tiles_enlarged_past_the_trained_scale_lose_people(
     assert len(raw.conf) and raw.boxes_xyxy[:, 2].max() <= 640 and raw.boxes_xyxy[:, 3].max() <= 512
 
 
-# Floors: on these 9 frames the model scored recall 0.75, precision 0.49 (whole val: 0.79,
-# 0.39; models/thermal_metrics.json), with a margin for a retrained model.
-RECALL_MIN = 0.6
-PRECISION_MIN = 0.3
+# Floors at the thermal default (0.15): on these 9 frames the model scores recall 0.70,
+# precision 0.60 (at 0.25: 0.63 / 0.76; whole val at 0.15: 0.762 / 0.541, models/thermal_yolo11n.md).
+RECALL_MIN = 0.66
+PRECISION_MIN = 0.5
+
+
+def test_thermal_default_threshold_is_recall_first_and_overridable() -> None:
+    runner("thermal")  # skips when the ONNX is not built
+    assert DEFAULT_CONF == 0.15  # models/thermal_yolo11n.md: recall 0.762 at 0.15, 0.682 at 0.25
+    assert load_detector("thermal").conf == 0.15
+    assert load_detector("thermal", conf=0.3).conf == 0.3
+    assert MODELS["fire"].conf == MODELS["person"].conf == 0.25
