@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import logging
 import signal
 import threading
 from collections.abc import Sequence
@@ -14,14 +15,18 @@ import numpy as np
 
 from groundstation.basestation.fallback import FallbackConfig, build_fallback
 from groundstation.basestation.firefollow import attach_fire_follower, targets_from_fleet_file
+from groundstation.basestation.sdfollow import SdFollower, attach_sd_follower, load_sd_plan
 from groundstation.basestation.service import BaseStationService
 from groundstation.certs import fleet_roster
 from groundstation.livemap.basestation import attach_map
 from missions.clock import SystemClock
+from missions.errors import InputError
 from missions.perimeter import Perimeter
 from missions.placement import farthest_first, sample_candidates
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import FleetTLS, bind, make_server, write_atomic_text
+
+log = logging.getLogger(__name__)
 
 LatLon = tuple[float, float]
 
@@ -45,12 +50,16 @@ class ServeConfig:
     port_file: str | None = None
     seed: int = 0
     fallback: FallbackConfig | None = None  # route and store when no CD answers (and witness)
+    sd_plan: str | None = None  # gs plan's folder: re-plan its SDs on each perimeter version
     map: Any = None  # groundstation.livemap.server.MapConfig: also serve the live map
 
 
 def serve(cfg: ServeConfig, *, stop: threading.Event | None = None) -> int:
     """Serve until SIGTERM/SIGINT (or ``stop``)."""
     perimeter = cfg.perimeter
+    if cfg.sd_plan is not None and perimeter is None:
+        raise InputError("re-planning the SDs (--plan) needs the fire: --fire or --perimeter")
+    follower: SdFollower | None = None
     svc = BaseStationService(
         log_path=cfg.log_path,
         # Under mTLS the certificate folder is the fleet's roster: reports of other ids are refused.
@@ -62,7 +71,21 @@ def serve(cfg: ServeConfig, *, stop: threading.Event | None = None) -> int:
             svc.current_perimeter or perimeter, c_ids, seed=cfg.seed
         )
         svc.state.perimeter_version = perimeter.version_id
-        _follow_fire(svc, cfg, perimeter)
+        follower = _follow_fire(svc, cfg, perimeter)
+    try:
+        return _serve(svc, cfg, perimeter, stop=stop)
+    finally:
+        if follower is not None:
+            follower.close()
+
+
+def _serve(
+    svc: BaseStationService,
+    cfg: ServeConfig,
+    perimeter: Perimeter | None,
+    *,
+    stop: threading.Event | None,
+) -> int:
     if cfg.fallback is not None:
         return _serve_with_fallback(svc, cfg, stop=stop)
     tls = FleetTLS.load(cfg.certs_dir, cfg.name) if cfg.certs_dir else None
@@ -121,8 +144,11 @@ def _serve_with_fallback(
         svc.close()
 
 
-def _follow_fire(svc: BaseStationService, cfg: ServeConfig, perimeter: Perimeter) -> None:
-    """Fire reports -> versions -> every CD (the fleet file's) and the base station's own."""
+def _follow_fire(
+    svc: BaseStationService, cfg: ServeConfig, perimeter: Perimeter
+) -> SdFollower | None:
+    """Fire reports -> versions -> every CD (the fleet file's) and the base station's own;
+    with ``--plan`` the live SDs are re-planned over each version too (:mod:`.sdfollow`)."""
     fb = cfg.fallback
     clock = SystemClock(
         speedup=fb.speedup if fb else 1.0, anchor_wall_s=fb.anchor_wall_s if fb else None
@@ -135,7 +161,35 @@ def _follow_fire(svc: BaseStationService, cfg: ServeConfig, perimeter: Perimeter
         return targets_from_fleet_file(fleet_file, own=own) if fleet_file else own
 
     tls = FleetTLS.load(cfg.certs_dir, cfg.name) if cfg.certs_dir else None
-    attach_fire_follower(svc, start=perimeter, targets=targets, clock=clock, tls=tls)
+    sds = None
+    if cfg.sd_plan is not None:
+        plan = load_sd_plan(cfg.sd_plan)
+        if plan.perimeter_version and plan.perimeter_version != perimeter.version_id:
+            log.warning(
+                "the plan in %s was made on %s, the fire given is %s: re-plans start from it",
+                cfg.sd_plan,
+                plan.perimeter_version,
+                perimeter.version_id,
+            )
+        sds = attach_sd_follower(
+            registry=svc.registry,
+            plan=plan,
+            perimeter=perimeter,
+            sender_id=cfg.name,
+            clock=clock,
+            record=svc.record,
+            tls=tls,
+            seed=cfg.seed,
+        )
+    attach_fire_follower(
+        svc,
+        start=perimeter,
+        targets=targets,
+        clock=clock,
+        tls=tls,
+        also=sds.perimeter_changed if sds is not None else None,
+    )
+    return sds
 
 
 def _own_target(cfg: ServeConfig) -> str | None:

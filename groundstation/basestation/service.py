@@ -93,18 +93,15 @@ class BaseStationService(pbg.BaseStationServicer):
             self._log = open(log_path, "a", buffering=1)  # noqa: SIM115 - closed in close()
 
     def _record(self, kind: str, msg: Any) -> None:
-        if self._log is None:
-            return
-        line = json.dumps(
-            {
-                "kind": kind,
-                "t_wall_s": time.time(),
-                **MessageToDict(msg, preserving_proto_field_name=True),
-            },
-            separators=(",", ":"),
-        )
+        if self._log is not None:
+            self.record(kind, MessageToDict(msg, preserving_proto_field_name=True))
+
+    def record(self, kind: str, data: Mapping[str, Any]) -> None:
+        """One JSON line in the log (reports, and what the base station did: ``sd_replan``)."""
+        line = json.dumps({"kind": kind, "t_wall_s": time.time(), **data}, separators=(",", ":"))
         with self._lock:
-            self._log.write(line + "\n")
+            if self._log is not None:
+                self._log.write(line + "\n")
 
     def _registry_changed(self, kind: str, drone_id: str) -> None:
         # The log keeps who joined and whose entry ran out (a drone that went silent);

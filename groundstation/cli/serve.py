@@ -30,6 +30,7 @@ def _serve(args: argparse.Namespace) -> int:
             port_file=args.port_file,
             seed=args.seed,
             fallback=_fallback(args),
+            sd_plan=args.plan,
             map=map_config(args, args.map) if args.map else None,
         )
     )
@@ -80,6 +81,13 @@ def register(subparsers: Any) -> None:
         help="also serve the operator's live map (loopback; elsewhere needs --token or --mtls)",
     )
 
+    p.add_argument(
+        "--plan",
+        default=None,
+        metavar="DIR",
+        help="the fleet plan (gs plan --out DIR): on each new perimeter version the registry's "
+        "live SDs are re-planned over its unsurveyed part and their missions uploaded",
+    )
     add_map_args(p)
     g = p.add_argument_group(
         "fallback routing",

@@ -16,14 +16,15 @@ left of *those*.
 from __future__ import annotations
 
 import asyncio
+import logging
 import queue
 import threading
-from collections.abc import Callable, Coroutine, Mapping
+from collections.abc import Callable, Collection, Coroutine, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 from groundstation.replan.cd_loss import HoverReplan, replan_after_cd_loss
-from groundstation.replan.errors import ReplanUploadError
+from groundstation.replan.errors import ReplanError, ReplanUploadError
 from groundstation.replan.perimeter_follow import PerimeterReplan, replan_for_perimeter
 from groundstation.replan.sd_loss import SdReplan, replan_after_sd_loss
 from groundstation.replan.vehicles import MissionSink, Mover
@@ -32,6 +33,8 @@ from missions.clock import Clock
 from missions.items import MissionItem
 from missions.partition import InsufficientFleet
 from missions.perimeter import Perimeter
+
+log = logging.getLogger(__name__)
 
 LatLon = tuple[float, float]
 __all__ = ["LossResponder", "survey_waypoints", "unflown"]
@@ -62,6 +65,10 @@ class LossResponder:
     refused: list[str] = field(default_factory=list)  # perimeter replans the energy check refused
     flown: list[LatLon] = field(default_factory=list)  # waypoints flown under replaced missions
     not_started: set[str] = field(default_factory=set)  # SDs that did not take their last plan
+    # The SDs that may fly a perimeter re-plan now (gs serve: registered and answering
+    # heartbeats); None: every known SD not reported lost (the emulation).
+    live_sds: Callable[[], Collection[str]] | None = None
+    on_result: Callable[[SdReplan | HoverReplan | PerimeterReplan], None] | None = None
 
     def __post_init__(self) -> None:
         self._q: queue.Queue[tuple[str, str, float] | None] = queue.Queue()
@@ -94,6 +101,7 @@ class LossResponder:
                     self.handle(drone_id=drone, role=role, detected_at_s=t)
             except Exception as exc:  # keep serving later reports; say what failed
                 self.errors.append(f"{type(exc).__name__}: {exc}")
+                log.warning("replan for %s (%s) failed: %s", job and job[0], job and job[1], exc)
             finally:
                 self._q.task_done()
 
@@ -107,7 +115,14 @@ class LossResponder:
     def follow(self, version: Perimeter) -> PerimeterReplan | None:
         """Re-plan the live SDs over ``version`` now; None if the energy check refused it."""
         state = self.sd_state()
-        live = {sd: items for sd, items in self.missions.items() if sd not in self.lost}
+        up = None if self.live_sds is None else set(self.live_sds())
+        live = {
+            sd: items
+            for sd, items in self.missions.items()
+            if sd not in self.lost and (up is None or sd in up)
+        }
+        if not live:
+            raise ReplanError(f"no live SD to fly perimeter version {version.version_id}")
         seqs = {sd: state.get(sd, (None, None))[1] for sd in live}
         positions = {
             sd: state.get(sd, (None, None))[0]
@@ -142,8 +157,13 @@ class LossResponder:
             n = sum(len(v) for v in res.left_over.values())
             self.refused.append(f"{version.version_id}: {n} waypoints need more drones")
         self.perimeter = version
-        self.results.append(res)
+        self._done(res)
         return res
+
+    def _done(self, res: SdReplan | HoverReplan | PerimeterReplan) -> None:
+        self.results.append(res)
+        if self.on_result is not None:
+            self.on_result(res)
 
     def handle(
         self, *, drone_id: str, role: str, detected_at_s: float | None = None
@@ -192,7 +212,7 @@ class LossResponder:
             self.missions = {sd: list(res.missions.get(sd, [])) for sd in res.parts}
             self.not_started = set(res.failed)
             if res.failed:
-                self.results.append(res)
+                self._done(res)
                 raise ReplanUploadError(res.failed, res.uploaded)
         elif role == "cd":
             if drone_id not in self.hover:
@@ -214,5 +234,5 @@ class LossResponder:
             self.hover = dict(res.after)
         else:
             raise ValueError(f"lost drone {drone_id!r} has role {role!r}; expected 'sd' or 'cd'")
-        self.results.append(res)
+        self._done(res)
         return res

@@ -9,8 +9,9 @@ from typing import Any, Protocol, runtime_checkable
 
 import grpc
 
-from missions.items import MissionItem
+from missions.items import MissionItem, MissionType
 from missions.mavlink import GCS_CONFIG, RetryPolicy, Vehicle
+from missions.mavlink.envelope import Envelope, check_items
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.convert import item_to_pb
@@ -89,12 +90,21 @@ class GrpcMissionSink:
         tls: FleetTLS | None = None,
         speed_mps: float = 5.0,
         timeout_s: float = 10.0,
+        envelope: Envelope | None = None,
     ) -> None:
         self.targets = dict(targets)
         self.tls = tls
         self.speed_mps = speed_mps
         self.timeout_s = timeout_s
+        self.envelope = envelope
         self._channels: dict[str, grpc.Channel] = {}
+
+    def retarget(self, targets: Mapping[str, str]) -> None:
+        """New addresses (a registry's); channels to an SD that moved are reopened."""
+        for sd, addr in targets.items():
+            if self.targets.get(sd) != addr and sd in self._channels:
+                self._channels.pop(sd).close()
+        self.targets.update(targets)
 
     def _stub(self, drone_id: str) -> Any:
         if drone_id not in self.targets:
@@ -105,6 +115,11 @@ class GrpcMissionSink:
         return pbg.ServiceDroneStub(ch)
 
     def _assign(self, drone_id: str, items: Sequence[MissionItem]) -> None:
+        # The safe envelope here too: a bad mission is refused before it leaves the base station
+        # (the SD's link checks again before its autopilot gets it).
+        check_items(
+            items, mission_type=MissionType.MISSION, envelope=self.envelope, first_is_home=True
+        )
         msg = pb.MissionAssignment(
             sd_id=drone_id,
             version=f"replan-{len(items)}",

@@ -50,7 +50,8 @@ ROLE_TABLE: Mapping[str, Rule] = {
     f"{_PKG}Coordinator/ListRequests": _rule("cd,bs"),
     f"{_PKG}Coordinator/UpdatePerimeter": _rule("bs"),
     f"{_PKG}Coordinator/AddSafeZone": _rule("bs"),  # the live map (the base station)
-    f"{_PKG}ServiceDrone/Heartbeat": _rule("cd", "sender_id"),
+    # CDs beat their SDs; the base station beats them to re-plan over a new perimeter (gs serve).
+    f"{_PKG}ServiceDrone/Heartbeat": _rule("cd,bs", "sender_id"),
     f"{_PKG}ServiceDrone/AssignMission": _rule("bs"),
     f"{_PKG}BaseStation/ReportFire": _rule("sd", "sd_id"),
     f"{_PKG}BaseStation/ReportLostDrone": _rule("cd", "reported_by"),

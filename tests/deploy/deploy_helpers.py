@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -10,6 +13,21 @@ from companion.deploy.tomlwrite import dump_config
 REPO = Path(__file__).resolve().parents[2]
 IMAGES = REPO / "sitl" / "emulate" / "images"
 HOME = (39.7596, -121.6219)
+CLI = [sys.executable, "-c", "import sys; from groundstation.cli import main; sys.exit(main())"]
+
+
+def start_cli(
+    argv: list[str], err: Path, *, append: bool = False
+) -> tuple[subprocess.Popen[bytes], Path]:
+    """``aeroresq ARGV`` as its own process group (``os.killpg`` ends it), stderr to ``err``."""
+    proc = subprocess.Popen(
+        [*CLI, *argv],
+        env=dict(os.environ, PYTHONPATH=os.environ.get("PYTHONPATH", "")),
+        stdout=subprocess.DEVNULL,
+        stderr=open(err, "ab" if append else "wb"),  # noqa: SIM115 - the child holds it
+        start_new_session=True,
+    )
+    return proc, err
 
 
 def sd_file(

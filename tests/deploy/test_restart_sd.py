@@ -14,19 +14,17 @@ import signal
 import socket
 import sqlite3
 import subprocess
-import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
-from deploy_helpers import HOME, sd_file
+from deploy_helpers import HOME, sd_file, start_cli
 
 from companion.deploy.tomlwrite import dump_config
 
 sitl_vehicle = pytest.importorskip("sitl.vehicle")
-CLI = [sys.executable, "-c", "import sys; from groundstation.cli import main; sys.exit(main())"]
 
 
 def _free_port() -> int:
@@ -49,15 +47,9 @@ def _wait(what: str, fn: Callable[[], Any], proc: subprocess.Popen[bytes], err: 
 
 
 def _run(cfg: Path, name: str) -> tuple[subprocess.Popen[bytes], Path]:
-    err = cfg.parent / f"{name}.stderr"
-    proc = subprocess.Popen(
-        [*CLI, "companion", "run", "--config", str(cfg)],
-        env=dict(os.environ, PYTHONPATH=os.environ.get("PYTHONPATH", "")),
-        stdout=subprocess.DEVNULL,
-        stderr=open(err, "ab"),  # noqa: SIM115 - the child holds it
-        start_new_session=True,
+    return start_cli(
+        ["companion", "run", "--config", str(cfg)], cfg.parent / f"{name}.stderr", append=True
     )
-    return proc, err
 
 
 def _json(path: Path) -> Any:
