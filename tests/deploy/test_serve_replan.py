@@ -1,7 +1,7 @@
 """``gs serve --plan`` re-plans the live SDs when the fire moves, and their autopilots fly it.
 
-Real parts: ``aeroresq gs plan`` (a small fire from a GeoJSON), ``aeroresq gs serve`` as a
-process, three ``aeroresq companion run`` SD processes from drone files on our SITL vehicles,
+Real parts, over mutual TLS: ``aeroresq gs plan`` (a small fire from a GeoJSON),
+``aeroresq gs serve`` as a process, three ``aeroresq companion run`` SD processes from drone files on our SITL vehicles,
 registering with the base station; the first missions assigned over gRPC as an operator
 does. Two SDs report fire just outside the perimeter (the base station's confirmation rule
 makes a version of it); the base station beats the registry's SDs, re-plans the new
@@ -93,6 +93,7 @@ async def _read_back(url: str) -> list[Any]:
 def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path) -> None:
     from groundstation.basestation.sdfollow import load_sd_plan
     from groundstation.basestation.station import assign_missions
+    from groundstation.certs import init_fleet
     from groundstation.cli import main
     from groundstation.firemap import FireMap, FireReport
     from groundstation.planning.replan import repartition_missions
@@ -101,7 +102,7 @@ def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path
     from missions.items import MAV_CMD_NAV_WAYPOINT
     from missions.proto import aeroresq_pb2 as pb
     from missions.proto import aeroresq_pb2_grpc as pbg
-    from missions.proto.rpc import make_channel
+    from missions.proto.rpc import FleetTLS, make_channel
 
     t_start = time.monotonic()
     fire, plan_dir = tmp_path / "fire.geojson", tmp_path / "plan"
@@ -111,6 +112,8 @@ def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path
     plan = load_sd_plan(plan_dir)
     sds = sorted(plan.missions)
     assert len(sds) == 3
+    certs = tmp_path / "certs"  # mutual TLS, as in the field: the role table is enforced
+    init_fleet(certs, [*sds, "bs"])
     # Frames without fire: no fire report of the SDs' own muddles the test.
     frames = tmp_path / "frames"
     frames.mkdir()
@@ -125,6 +128,7 @@ def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path
         start_cli(
             ["gs", "serve", "--perimeter", str(fire), "--plan", str(plan_dir)]
             + ["--listen", "127.0.0.1:0", "--port-file", str(tmp_path / "bs.port")]
+            + ["--certs", str(certs)]
             + ["--log", str(bs_log)],
             tmp_path / "bs.stderr",
         )
@@ -141,6 +145,7 @@ def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path
                     url=fleet.vehicles[i].url,
                     extra={
                         "camera": {"path": str(frames)},
+                        "tls": {"certs_dir": str(certs)},
                         # Registers with the base station every second of wall time.
                         "fleet": {"base_station": bs, "heartbeat_interval_s": 20.0},
                         "mission": {"duration_s": 3600.0},
@@ -158,17 +163,20 @@ def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path
                 for sd in sds
             }
             # 1. The first plan, as the operator assigns it; the SDs take off and fly it.
+            bs_tls = FleetTLS.load(certs, "bs")
             assign_missions(
                 plan.missions,
                 {sd: f"127.0.0.1:{p}" for sd, p in ports.items()},
                 speed_mps=plan.speed_mps,
                 version="plan",
+                tls=bs_tls,
             )
-            with make_channel(bs) as ch:
+            with make_channel(bs, tls=bs_tls) as ch:
                 stub = pbg.BaseStationStub(ch)
 
                 def registered() -> bool:
-                    peers = stub.ListPeers(pb.ListPeersRequest(role="sd"), timeout=5)
+                    ask = pb.ListPeersRequest(requester_id="bs", role="sd")
+                    peers = stub.ListPeers(ask, timeout=5)
                     return {p.drone_id for p in peers.peers} == set(sds)
 
                 _wait("the SDs in the registry", registered, procs)
@@ -185,17 +193,18 @@ def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path
                 # 2. The fire jumps 40 m past the north edge: two SDs report it (confirmed).
                 north = destination_deg(*CENTRE, bearing_deg=0.0, distance_m=HALF_M + 40.0)
                 t_fire = time.monotonic()
-                for sd in sds[:2]:
-                    stub.ReportFire(
-                        pb.FireReport(
-                            sd_id=sd,
-                            t_wall_s=time.time(),
-                            location=pb.LatLon(lat_deg=north[0], lon_deg=north[1]),
-                            conf=0.9,
-                            label="fire",
-                        ),
-                        timeout=5,
-                    )
+                for sd in sds[:2]:  # each under its own certificate (ReportFire: SDs only)
+                    with make_channel(bs, tls=FleetTLS.load(certs, sd)) as sd_ch:
+                        pbg.BaseStationStub(sd_ch).ReportFire(
+                            pb.FireReport(
+                                sd_id=sd,
+                                t_wall_s=time.time(),
+                                location=pb.LatLon(lat_deg=north[0], lon_deg=north[1]),
+                                conf=0.9,
+                                label="fire",
+                            ),
+                            timeout=5,
+                        )
             (rec,) = _wait("the base station's SD re-plan", lambda: _log(bs_log, "sd_replan"),
                            procs, 30.0)  # fmt: skip
             replan_s = time.monotonic() - t_fire
