@@ -189,6 +189,8 @@ class RegistrySds:
             except grpc.RpcError as exc:
                 silent[sd] = f"{exc.code().name}: {exc.details()}"
         self.last, self.silent = beats, silent
+        if silent:  # left out of the re-plan: say why (PERMISSION_DENIED: its role table)
+            log.warning("registered SDs that did not answer the heartbeat: %s", silent)
         self.sink.retarget({sd: entries[sd] for sd in beats})
         return beats
 

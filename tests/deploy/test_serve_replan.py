@@ -1,9 +1,9 @@
 """``gs serve --plan`` re-plans the live SDs when the fire moves, and their autopilots fly it.
 
 Real parts, over mutual TLS: ``aeroresq gs plan`` (a small fire from a GeoJSON),
-``aeroresq gs serve`` as a process, three ``aeroresq companion run`` SD processes from drone files on our SITL vehicles,
-registering with the base station; the first missions assigned over gRPC as an operator
-does. Two SDs report fire just outside the perimeter (the base station's confirmation rule
+``aeroresq gs serve`` as a process, three ``aeroresq companion run`` SD processes from drone
+files on our SITL vehicles, registering with the base station; the first missions assigned
+over gRPC as an operator does. Two SDs report fire just outside the perimeter (the base station's confirmation rule
 makes a version of it); the base station beats the registry's SDs, re-plans the new
 outline's unsurveyed part and uploads through each SD's companion. The missions are then
 read back from the autopilots over MAVLink.
