@@ -46,6 +46,9 @@ from missions.items import (
 )
 
 SPEED_TYPE_GROUND = 1.0  # DO_CHANGE_SPEED param1: 0 airspeed, 1 ground speed
+# A coordinator drone's cruise to its hover point: the CD's own mission and the one the base
+# station preloads on a real CD's autopilot must be equal, so both take it from here.
+CD_SPEED_MPS = 10.0
 
 
 def home_item(*, lat_deg: float, lon_deg: float, alt_m: float = 0.0) -> MissionItem:

@@ -40,6 +40,7 @@ def _run(args: argparse.Namespace) -> int:
         status_file=args.status_file,
         mavlink_url=args.mavlink,
         hover_latlon=parse_latlon(args.hover) if args.hover else None,
+        hover_preloaded=args.hover_preloaded,
         fleet_file=args.fleet_file,
         heartbeat_interval_s=args.heartbeat_interval_s,
     )
@@ -107,5 +108,11 @@ def register(subparsers: Any) -> None:
     )
     p.add_argument(
         "--hover", default=None, help="LAT,LON hover point (from the base station's plan)"
+    )
+    p.add_argument(
+        "--hover-preloaded",
+        action="store_true",
+        help="the base station already uploaded the hover mission: read it back and check "
+        "it instead of uploading it again (a different one is not flown)",
     )
     p.set_defaults(func=_run)

@@ -36,7 +36,7 @@ from companion.store.buffered import BufferedStore
 from missions.clock import Clock, SystemClock
 from missions.errors import MissingDataError
 from missions.perimeter import Perimeter
-from missions.plan_items import cd_mission_items
+from missions.plan_items import CD_SPEED_MPS, cd_mission_items
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import FleetTLS, bind, make_server, write_atomic_text
@@ -74,6 +74,8 @@ class CdConfig:
     mavlink_url: str | None = None  # this CD's autopilot: fly to the hover point
     hover_latlon: tuple[float, float] | None = None
     hover_alt_m: float = 60.0
+    # the base station uploaded the hover mission over its own link: read back, not re-sent
+    hover_preloaded: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -218,6 +220,8 @@ class CoordinatorProcess:
         st = self.status()
         tel = flight.telemetry() if flight is not None else None
         st["position"] = None if tel is None else [tel.lat_deg, tel.lon_deg, tel.alt_m]
+        err = getattr(flight, "error", None)  # e.g. a preloaded mission that differs: not flown
+        st["flight_error"] = None if err is None else f"{type(err).__name__}: {err}"
         return st
 
     def stop(self) -> None:
@@ -254,7 +258,11 @@ class CoordinatorProcess:
         return left
 
     def _fly_to_hover(self) -> Any:
-        """Take off and loiter at the hover point (§4.2) through the CD's own MAVLink vehicle."""
+        """Take off and loiter at the hover point (§4.2) through the CD's own MAVLink vehicle.
+
+        ``hover_preloaded``: the autopilot already holds the hover mission (the base station
+        uploaded it); it is read back and compared, and a different one is not flown.
+        """
         # deferred: loads pymavlink only when needed
         from companion.mavlink.flight import MavlinkFlight, scaled_link
 
@@ -274,9 +282,10 @@ class CoordinatorProcess:
                 home_latlon=self.cfg.hover_latlon,
                 hover_latlon=self.cfg.hover_latlon,
                 alt_m=self.cfg.hover_alt_m,
-                speed_mps=10.0,
+                speed_mps=CD_SPEED_MPS,
             ),
-            speed_mps=10.0,
+            speed_mps=CD_SPEED_MPS,
+            preloaded=self.cfg.hover_preloaded,
         )
         return flight
 

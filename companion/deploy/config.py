@@ -96,6 +96,8 @@ class DroneConfig:
     # with each request only where its file names a share (None)
     car_share: float | None = None
     hover: tuple[float, float] | None = None
+    # the base station uploads the CD's hover mission itself; the CD reads it back
+    hover_preloaded: bool = False
     duration_s: float = 3600.0
     # How long an SD waits for its mission after boot: a drone is powered on long before it.
     mission_wait_s: float = 86400.0
@@ -182,6 +184,7 @@ class DroneConfig:
             status_file=self.status_file,
             mavlink_url=self.mavlink.url if self.mavlink else None,
             hover_latlon=self.hover,
+            hover_preloaded=self.hover_preloaded,
             fleet_file=(
                 self.registry_fleet_file if self.peers_mode == "registry" else self.peers_file
             ),
@@ -421,6 +424,9 @@ def parse_config(
             hover = (float(hv[0]), float(hv[1]))
         else:
             r.bad("mission.hover", hv, "[LAT, LON] in degrees")
+    preloaded = r.get("mission", "hover_preloaded", bool, "true or false", default=False)
+    if preloaded and hv is None:
+        r.bad("mission.hover_preloaded", preloaded, "mission.hover set (the point it flies to)")
     bs = r.hostport("fleet", "base_station", default=None)
     listen = r.hostport("fleet", "listen", default="127.0.0.1:0")
     coords = _coordinators(r)
@@ -506,6 +512,7 @@ def parse_config(
         planner=planner,
         car_share=car_share,
         hover=hover,
+        hover_preloaded=bool(preloaded),
         duration_s=duration,
         mission_wait_s=mission_wait,
         base_station=bs,

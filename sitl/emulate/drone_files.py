@@ -58,8 +58,10 @@ def write_cd_file(
     status_dir: Path,
     events: str,
     common: dict[str, Any],
+    hover_preloaded: bool = False,
 ) -> Path:
-    """``OUT/drones/<cd>.toml``; returns its path."""
+    """``OUT/drones/<cd>.toml``; returns its path (``hover_preloaded``: the base station
+    uploaded its hover mission, the CD reads it back)."""
     text = dump_config(
         {
             "drone": {"id": cd, "role": "cd"},
@@ -76,6 +78,7 @@ def write_cd_file(
                 "planner": planner,
                 "car_share": car_share,
                 "hover": list(hover),
+                **({"hover_preloaded": True} if hover_preloaded else {}),
             },
             "fleet": {
                 "base_station": base_station,

@@ -196,6 +196,8 @@ def start_cds(
             status_dir=emu.out / "status",
             events=str(emu.out / "events" / f"{cd}.jsonl"),
             common=drone_common(emu),
+            # a real CD's hover mission came from the base station's uploader (realfleet)
+            hover_preloaded=emu.real is not None and cd in emu.real.ids,
         )
         emu.spawn(cd, cli_args(*run_args([cd_file])))
     coordinators = []
