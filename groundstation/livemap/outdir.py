@@ -459,7 +459,8 @@ class OutDirFeed:
 
 
 def apply_telemetry(st: LiveState, rec: dict[str, Any], *, t_s: float) -> None:
-    """One ``tel`` line: ``d`` = [[id, lat, lon, alt_m, heading, mode, battery %, seq, count], ...]."""
+    """One ``tel`` line: ``d`` = [[id, lat, lon, alt_m, heading, mode, battery %, seq, count,
+    (autopilot)], ...]; the 10th column names real firmware (``"arducopter"``), if any."""
     with st.lock():
         for row in rec.get("d", []):
             did = str(row[0])
@@ -467,6 +468,7 @@ def apply_telemetry(st: LiveState, rec: dict[str, Any], *, t_s: float) -> None:
             d.lat, d.lon, d.alt_m, d.heading_deg = (float(x) for x in row[1:5])
             d.mode, d.battery_pct = str(row[5]), float(row[6])
             d.mission_seq, d.mission_count = int(row[7]), int(row[8])
+            d.autopilot = str(row[9]) if len(row) > 9 else ""
             d.t_s = t_s
         st.set_time(max(st.t_s, t_s))
         st.rev += 1

@@ -46,6 +46,7 @@ class Drone:
     lost_reason: str = ""
     segment: list[LatLon] | None = None  # an SD's assigned perimeter segment
     hover: LatLon | None = None  # a CD's hover point
+    autopilot: str = ""  # where its telemetry came from: "arducopter" (real firmware), "" ours
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -64,6 +65,7 @@ class Drone:
             "lost_at_s": None if self.lost_at_s is None else round(self.lost_at_s, 1),
             "lost_reason": self.lost_reason,
             "hover": list(self.hover) if self.hover else None,
+            "autopilot": self.autopilot,
         }
 
 

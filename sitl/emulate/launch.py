@@ -95,17 +95,26 @@ def start_vehicles(
         for i in range(len(spares))
     ]  # fmt: skip
     emu.sitl = SitlFleet(configs=configs, clock=clock, base_port=0).start()
-    emu.feed = start_feed(emu, anchor_wall_s=emu.clock_anchor, ids=[*sd_ids, *cd_ids])
+    spec = cfg.extra.get("autopilot")
+    real_ids: list[str] = []
+    if spec:
+        # deferred: loads pymavlink only when needed
+        from sitl.vehicle.realfleet import parse_autopilot
+
+        real_ids = parse_autopilot(spec, cd_ids=cd_ids, sd_ids=sd_ids)
+    emu.feed = start_feed(
+        emu, anchor_wall_s=emu.clock_anchor, ids=[*sd_ids, *cd_ids], real_ids=real_ids
+    )
     sd_urls = {sd: emu.sitl.vehicles[i].url for i, sd in enumerate(sd_ids)}
     # The first --serial-sd SDs reach their autopilot through a pty, as over a UART.
     sd_urls.update(emu.serial_links(sd_ids[: cfg.serial_sd], sd_urls))
     cd_urls = {cd: emu.sitl.vehicles[n_sd + i].url for i, cd in enumerate(cd_ids)}
-    if cfg.extra.get("autopilot"):  # --autopilot arducopter[:N|:cds|:ids]: real firmware
+    if spec:  # --autopilot arducopter[:N|:cds|:ids]: real firmware
         # deferred: loads pymavlink only when needed
         from sitl.vehicle.realfleet import start_for_emulation
 
         emu.real, real_urls = start_for_emulation(
-            cfg.extra["autopilot"], cd_ids=cd_ids, sd_ids=sd_ids, configs=configs,
+            spec, cd_ids=cd_ids, sd_ids=sd_ids, configs=configs,
             speedup=cfg.speedup, sd_speed_mps=cfg.sd_speed_mps, out=emu.out,
         )  # fmt: skip
         cd_urls.update({d: u for d, u in real_urls.items() if d in cd_urls})

@@ -1,7 +1,9 @@
 """The emulation's record for the live map, and the map process with ``--map``.
 
 Every emulation appends the SITL fleet's telemetry (position, heading, altitude, mode,
-battery, mission item of every vehicle) at ``rate_hz`` to ``OUT/events/telemetry.jsonl``
+battery, mission item of every vehicle) at ``rate_hz`` to ``OUT/events/telemetry.jsonl``;
+a drone on real ArduCopter (``--autopilot``) gets the firmware's own instead
+(:class:`sitl.vehicle.realtelemetry.RealTelemetry`, a 10th column ``"arducopter"``)
 (a ``start`` line first: the clock, fire and store URIs) and the base station's replans to
 ``OUT/events/replans.jsonl``. That is all this process does for the map: the map itself
 (``aeroresq gs map --follow OUT``) runs as a process of its own, spawned here with
@@ -16,6 +18,7 @@ import os
 import secrets
 import threading
 import time
+from collections.abc import Collection
 from pathlib import Path
 from typing import IO, Any
 
@@ -34,6 +37,8 @@ class EmulationFeed:
         config, store URIs and wiring are read, never changed).
     anchor_wall_s, speedup : the fleet clock's anchor and speedup.
     ids : drone id of each SITL vehicle, in the fleet's order.
+    real_ids : the drones on real firmware (``--autopilot``): their rows come from
+        ``emu.real`` once it is up, never from their idle stand-ins.
     """
 
     def __init__(
@@ -43,9 +48,11 @@ class EmulationFeed:
         anchor_wall_s: float,
         speedup: float,
         ids: list[str],
+        real_ids: Collection[str] = (),
         rate_hz: float = 2.0,
     ) -> None:
         self.emu = emu
+        self.real_ids = frozenset(real_ids)
         self.out = Path(emu.out)
         self.ids = ids
         self.period_s = 1.0 / rate_hz
@@ -90,6 +97,14 @@ class EmulationFeed:
         if sitl is None:
             return
         rows = [telemetry_row(i, s) for i, s in zip(self.ids, sitl.states(), strict=False)]
+        if self.real_ids:  # drones on real firmware: its telemetry, never the idle stand-in
+            real = self.emu.real
+            fw = real.telemetry_rows() if real is not None else {}
+            rows = [
+                row
+                for r in rows
+                if (row := fw.get(r[0]) if r[0] in self.real_ids else r) is not None
+            ]
         self._fh.write(
             json.dumps({"kind": "tel", "t_wall_s": time.time(), "d": rows}, separators=(",", ":"))
             + "\n"
@@ -148,9 +163,13 @@ def map_process_args(out: Path, *, listen: str, token: str | None) -> list[str]:
     return args
 
 
-def start_feed(emu: Any, *, anchor_wall_s: float, ids: list[str]) -> EmulationFeed:
+def start_feed(
+    emu: Any, *, anchor_wall_s: float, ids: list[str], real_ids: Collection[str] = ()
+) -> EmulationFeed:
     """The hook ``Emulation.run`` calls once the SITL fleet is up (and spawns the map)."""
-    feed = EmulationFeed(emu, anchor_wall_s=anchor_wall_s, speedup=emu.cfg.speedup, ids=ids).start()
+    feed = EmulationFeed(
+        emu, anchor_wall_s=anchor_wall_s, speedup=emu.cfg.speedup, ids=ids, real_ids=real_ids
+    ).start()
     listen = emu.cfg.extra.get("map")
     token = emu.cfg.extra.pop("map_token", None)  # a secret: kept out of report.json
     if listen is not None:

@@ -10,10 +10,13 @@ mission's ``DO_CHANGE_SPEED``: ``sitl/vehicle/README.md``). The other drones sta
 
 Every real drone's mission comes from the base station's uploader
 (:func:`groundstation.upload.uploader.upload_one`: envelope check, not-ready retry, read-back
-verify): a CD's hover mission over serial 0 before its companion connects, an SD's survey
-(:func:`upload_sd_missions`) over serial 1 (a second MAVLink port, as a telemetry radio)
-while its companion holds serial 0; the SD is then assigned the mission with ``preloaded``
-set, reads it back and flies it. Reports go to ``OUT/real_autopilots.json``.
+verify): a CD's hover mission over serial 0 before its companion connects (its drone file
+then says ``hover_preloaded``: the CD reads the mission back and flies it, never uploads
+it), an SD's survey (:func:`upload_sd_missions`) over serial 1 (a second MAVLink port, as
+a telemetry radio) while its companion holds serial 0; the SD is then assigned the mission
+with ``preloaded`` set, reads it back and flies it. Reports go to ``OUT/real_autopilots.json``.
+The live map's telemetry for these drones comes from the firmware over serial 2
+(:mod:`sitl.vehicle.realtelemetry`), not from their idle stand-ins on our SITL.
 """
 
 from __future__ import annotations
@@ -24,6 +27,7 @@ import time
 from collections.abc import Mapping, Sequence
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
+from typing import Any
 
 from groundstation.upload.uploader import UploadJob, VehicleReport, upload_one
 from missions.errors import InputError
@@ -31,13 +35,18 @@ from missions.geodesy import haversine_m
 from missions.items import MissionItem
 from missions.mavlink import GCS_CONFIG, LinkConfig, Vehicle
 from missions.missionfiles import MissionFile
-from missions.plan_items import cd_mission_items
+from missions.plan_items import CD_SPEED_MPS, cd_mission_items
 from sitl.arducopter import ArduCopterFleet, Instance
 from sitl.vehicle.autopilot import VehicleConfig
+from sitl.vehicle.realtelemetry import RealTelemetry
 
-CD_SPEED_MPS = 10.0  # the CD mission's DO_CHANGE_SPEED (companion.cd.runtime)
-CD_ALT_M = 60.0
+CD_ALT_M = 60.0  # CdConfig.hover_alt_m's default: the CD checks the mission against it
 REPORT = "real_autopilots.json"
+
+
+def spare_url(inst: Instance) -> str:
+    """Serial 2 of ``inst`` (TCP ``5763+10*I``): neither the companion's nor the uploader's."""
+    return f"tcp:127.0.0.1:{inst.port + 3}"
 
 
 def parse_autopilot(spec: str | None, *, cd_ids: Sequence[str], sd_ids: Sequence[str]) -> list[str]:
@@ -79,6 +88,17 @@ class RealAutopilots:
     fleet: ArduCopterFleet
     ids: list[str]
     out: Path
+    telemetry: RealTelemetry | None = None  # the live map's rows, over each serial 2
+
+    def start_telemetry(self) -> None:
+        """Open the read-only links the live map's rows come from."""
+        self.telemetry = RealTelemetry(
+            {d: spare_url(i) for d, i in zip(self.ids, self.fleet.instances, strict=True)}
+        ).start()
+
+    def telemetry_rows(self) -> dict[str, list[Any]]:
+        """drone id -> the firmware's latest ``tel`` row (none before its first fix)."""
+        return {} if self.telemetry is None else self.telemetry.rows()
 
     def url(self, drone: str) -> str:
         return self.fleet.instances[self.ids.index(drone)].url
@@ -88,6 +108,8 @@ class RealAutopilots:
 
     def stop(self) -> None:
         """Record where each real autopilot is (``final`` in the report), then stop them."""
+        if self.telemetry is not None:  # serial 2 serves one client: the check below needs it
+            self.telemetry.stop()
         try:
             self.record_final(asyncio.run(asyncio.wait_for(self._final_fixes(), 60.0)))
         except Exception as exc:  # a starved or dead instance: say so, still stop them all
@@ -100,7 +122,7 @@ class RealAutopilots:
         cfg = LinkConfig(connect_timeout_s=30.0, stream_rate_hz=2.0)
 
         async def one(inst: Instance) -> dict[str, object]:
-            url = f"tcp:127.0.0.1:{inst.port + 3}"
+            url = spare_url(inst)
             try:
                 v = await Vehicle.connect(url, config=cfg)
             except Exception as exc:
@@ -221,6 +243,7 @@ def start_for_emulation(
         reports = upload_plans({d: real.url(d) for d in cds}, missions)
         real.record("uploads", reports)
         _check(reports)
+        real.start_telemetry()
     except BaseException:
         fleet.stop()
         raise

@@ -14,9 +14,9 @@ import asyncio
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
-import socket
 import threading
 import time
 from pathlib import Path
@@ -66,9 +66,9 @@ def test_hover_preloaded_in_the_drone_file_reaches_the_cd(tmp_path: Path) -> Non
     assert (
         not load_config(_cd_file(tmp_path, url=url, preloaded=None)).to_cd_config().hover_preloaded
     )
-    with pytest.raises(ConfigError, match="mission.hover_preloaded"):
+    with pytest.raises(ConfigError, match=r"mission\.hover_preloaded"):
         load_config(_cd_file(tmp_path, url=url, preloaded=True, hover=False))
-    with pytest.raises(ConfigError, match="mission.hover_preloaded"):
+    with pytest.raises(ConfigError, match=r"mission\.hover_preloaded"):
         p = _cd_file(tmp_path, url=url, preloaded=None)
         p.write_text(p.read_text().replace("[mission]", '[mission]\nhover_preloaded = "yes"'))
         load_config(p)
@@ -139,7 +139,7 @@ def _run_cd(cfg: Path, err: Path) -> subprocess.Popen[bytes]:
     return subprocess.Popen(
         [*CLI, "companion", "run", "--config", str(cfg)],
         stdout=subprocess.DEVNULL,
-        stderr=open(err, "ab"),  # noqa: SIM115 - the child holds it
+        stderr=open(err, "ab"),
         start_new_session=True,
     )
 

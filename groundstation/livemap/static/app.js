@@ -253,7 +253,7 @@
     render.mark("routes");
     if (best.drone) {
       const d = best.drone;
-      text = `${d.id} (${d.role})${d.lost ? `  LOST at ${d.lost_at_s} s: ${d.lost_reason}` : ""}\n` +
+      text = `${d.id} (${d.role}${d.autopilot ? ` on ${d.autopilot}` : ""})${d.lost ? `  LOST at ${d.lost_at_s} s: ${d.lost_reason}` : ""}\n` +
         `position ${d.lat.toFixed(5)}, ${d.lon.toFixed(5)}  alt ${d.alt_m} m  heading ${d.heading_deg}°\n` +
         `mode ${d.mode}  battery ${d.battery_pct} %  mission item ${d.mission_seq}/${d.mission_count}` +
         (d.hover ? `\nhover point ${d.hover[0].toFixed(5)}, ${d.hover[1].toFixed(5)}` : "");
