@@ -22,6 +22,7 @@ from companion.cd.dedup import DEDUP_RADIUS_M, DEDUP_WINDOW_S, Deduplicator
 from companion.cd.reroute import Rerouter
 from companion.cd.service import CoordinatorService, GrpcBaseStation
 from companion.cd.walk import WALK_INTERVAL_S, GuidedWalk
+from companion.cd.zonelog import ZoneMemory
 from companion.cd.zones import zone_handler
 from companion.escape import load_groundmap, load_safe_zones, make_planner
 from companion.escape.congestion import TrafficLoad
@@ -31,7 +32,7 @@ from companion.escape.route import EscapePlanner, SafeZone
 from companion.fleet.election import Role
 from companion.fleet.heartbeat import HeartbeatConfig
 from companion.fleet.runtime import FleetMember
-from companion.store.base import RequestStore
+from companion.store.base import RequestStore, ZoneChangeLog
 from companion.store.buffered import BufferedStore
 from missions.clock import Clock, SystemClock
 from missions.errors import MissingDataError
@@ -167,10 +168,19 @@ class CoordinatorProcess:
         )
         # New fire versions (UpdatePerimeter) rebuild the planner and reroute ACTIVE requests.
         self.rerouter = Rerouter(self.cd)
+        # The operator's zone changes are kept in the store and applied again on a restart.
+        self.zones = (
+            ZoneMemory(self.store, rerouter=self.rerouter, events=self.events)
+            if isinstance(self.store, ZoneChangeLog)
+            else None
+        )
+        on_perimeter: Callable[[Any], str] = self.rerouter.on_update_perimeter
+        on_add_zone: Callable[[Any], str] = zone_handler(self.rerouter)
+        if self.zones is not None:
+            on_perimeter = self.zones.on_perimeter(on_perimeter)
+            on_add_zone = self.zones.on_add_zone(on_add_zone)
         self.service = CoordinatorService(
-            self.cd,
-            on_perimeter=self.rerouter.on_update_perimeter,
-            on_add_zone=zone_handler(self.rerouter),
+            self.cd, on_perimeter=on_perimeter, on_add_zone=on_add_zone
         )
         # SubmitRequest handlers block on the store's write-ahead; with 8 workers a slow store
         # left none for Heartbeat, and peers declared a live CD lost. Idle threads cost nothing.
@@ -363,6 +373,11 @@ class CoordinatorProcess:
                 target=self._join_fleet, name=f"{self.cfg.c_id}-fleet", daemon=True
             )
             joiner.start()
+        if self.zones is not None:  # before serving: new requests see the operator's zones
+            p = self.cfg.perimeter
+            self.zones.restore(
+                started_version_wall_s=p.time_utc.timestamp() if p and p.time_utc else None
+            )
         self.cd.start()
         self.server.start()
         if self.cfg.port_file:

@@ -12,7 +12,7 @@ import time
 import uuid
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 from missions.errors import AeroResQError
 
@@ -227,3 +227,33 @@ class RequestStore(Protocol):
         ...
 
     def close(self) -> None: ...
+
+
+@dataclass(frozen=True)
+class ZoneChange:
+    """One operator change of the safe zones, kept so a restarted (or later) CD applies it.
+
+    ``kind`` ``"added"``: ``key`` is the zone id, ``payload`` the zone (``id``, ``lat``,
+    ``lon``, ``name``, ``added_by``). ``kind`` ``"perimeter"``: ``key`` is ``"perimeter"``,
+    ``payload`` the last ``UpdatePerimeter`` applied (``version_id``, ``geojson``,
+    ``t_wall_s``), which carries the closed zones' no-go discs (an open zone has none).
+    The newest change of each key wins.
+    """
+
+    key: str
+    kind: str
+    payload: dict[str, Any]
+    t_wall_s: float
+
+
+@runtime_checkable
+class ZoneChangeLog(Protocol):
+    """The safe-zone changes of the fleet, in the same datastore as its requests."""
+
+    def put_zone_change(self, change: ZoneChange) -> None:
+        """Record ``change`` (it replaces the change of the same key)."""
+        ...
+
+    def zone_changes(self) -> list[ZoneChange]:
+        """The newest change of each key, oldest first."""
+        ...

@@ -33,6 +33,8 @@ from companion.store.base import (
     StoreError,
     StoreUnavailable,
     UnknownRequest,
+    ZoneChange,
+    ZoneChangeLog,
 )
 from companion.store.memory import MemoryRequestStore
 from missions.clock import Clock
@@ -102,6 +104,25 @@ class BufferedStore:
     @property
     def local_view(self) -> MemoryRequestStore:
         return self._local
+
+    # -- safe-zone changes (ZoneChangeLog): written through, not queued -------------------------
+
+    def _zone_log(self) -> ZoneChangeLog:
+        if not isinstance(self.inner, ZoneChangeLog):
+            raise StoreError(f"{type(self.inner).__name__} keeps no safe-zone changes")
+        return self.inner
+
+    def put_zone_change(self, change: ZoneChange) -> None:
+        """Write ``change`` to the store now (raises what it raises); kept locally as well."""
+        self._local.put_zone_change(change)
+        self._zone_log().put_zone_change(change)
+
+    def zone_changes(self) -> builtins.list[ZoneChange]:
+        """The store's changes; this session's own while the store is down."""
+        try:
+            return self._zone_log().zone_changes()
+        except StoreUnavailable:
+            return self._local.zone_changes()
 
     # -- the queue ------------------------------------------------------------------------
 

@@ -34,6 +34,7 @@ from companion.store.base import (
     RequestStatus,
     StoreError,
     UnknownRequest,
+    ZoneChange,
 )
 from companion.store.codec import (
     check_progress,
@@ -67,6 +68,7 @@ from companion.store.iotdb_session import (
     insert,
     time_ms,
 )
+from companion.store.iotdb_zones import ensure_zone_table, insert_zone_change, read_zone_changes
 from companion.store.memory import ProgressRow
 from companion.store.retry import RetryPolicy
 from missions.clock import Clock, SystemClock
@@ -541,6 +543,22 @@ class IoTDBRequestStore(OwnerLog):
             )
             for u in history_rows(self._run(op))
         ]
+
+    def put_zone_change(self, change: ZoneChange) -> None:
+        """Record an operator's safe-zone change (``ZoneChangeLog``, :mod:`.iotdb_zones`)."""
+
+        def op(s: Any) -> None:
+            ensure_zone_table(s)
+            insert_zone_change(s, change, writer=self.writer, t_ms=self._next_ms())
+
+        self._run(op)
+
+    def zone_changes(self) -> builtins.list[ZoneChange]:
+        def op(s: Any) -> builtins.list[ZoneChange]:
+            ensure_zone_table(s)
+            return read_zone_changes(s)
+
+        return self._run(op)
 
     def count_rows(self) -> dict[str, int]:
         """Rows in each table (for the emulation's rows-over-time figure)."""

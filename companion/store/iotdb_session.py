@@ -218,15 +218,18 @@ def query(s: Any, sql: str) -> list[list[Any]]:
     return [list(r) for r in zip(*cols, strict=True)]
 
 
-def insert(s: Any, table: str, rows: list[Row]) -> None:
-    """One tablet of ``rows`` into ``table`` (its devices exist after their first row)."""
+def insert(
+    s: Any, table: str, rows: list[Row], *, fields: list[tuple[str, int]] | None = None
+) -> None:
+    """One tablet of ``rows`` into ``table`` (its devices exist after their first row);
+    ``fields``: the table's fields where it is not one of ``TABLES``."""
     # deferred: loads iotdb only when needed
     from iotdb.utils.IoTDBConstants import TSDataType
     from iotdb.utils.Tablet import ColumnType, Tablet
 
     if not rows:
         return
-    fields = TABLES[table]
+    fields = TABLES[table] if fields is None else fields
     names = [*TAGS, *(n for n, _ in fields)]
     types = [TSDataType(STRING), TSDataType(STRING), *(TSDataType(t) for _, t in fields)]
     kinds = [ColumnType.TAG, ColumnType.TAG, *([ColumnType.FIELD] * len(fields))]

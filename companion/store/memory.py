@@ -18,6 +18,7 @@ from companion.store.base import (
     RequestStatus,
     StoreError,
     UnknownRequest,
+    ZoneChange,
 )
 from companion.store.codec import (
     check_progress,
@@ -48,6 +49,16 @@ class MemoryRequestStore:
         self._lock = threading.Lock()
         self._requests: dict[str, Request] = {}
         self._history: dict[tuple[str, int, float], ProgressRow] = {}
+        self._zones: dict[str, ZoneChange] = {}
+
+    def put_zone_change(self, change: ZoneChange) -> None:
+        with self._lock:
+            self._zones.pop(change.key, None)  # the newest last
+            self._zones[change.key] = change
+
+    def zone_changes(self) -> builtins.list[ZoneChange]:
+        with self._lock:
+            return sorted(self._zones.values(), key=lambda c: c.t_wall_s)
 
     def put(self, request: Request) -> None:
         validate(request)

@@ -9,6 +9,7 @@ across threads and processes sharing the file.
 from __future__ import annotations
 
 import builtins
+import json
 import sqlite3
 import threading
 from collections.abc import Iterator, Mapping, Sequence
@@ -24,6 +25,7 @@ from companion.store.base import (
     StoreError,
     StoreUnavailable,
     UnknownRequest,
+    ZoneChange,
 )
 from companion.store.codec import (
     check_progress,
@@ -74,6 +76,12 @@ CREATE TABLE IF NOT EXISTS progress (
     ind INTEGER NOT NULL,
     status TEXT NOT NULL,
     PRIMARY KEY (r_id, epoch, t_f_s)
+);
+CREATE TABLE IF NOT EXISTS zone_changes (
+    key TEXT PRIMARY KEY,
+    kind TEXT NOT NULL,
+    payload TEXT NOT NULL,
+    t_wall_s REAL NOT NULL
 );
 """
 
@@ -375,6 +383,29 @@ class SQLiteRequestStore:
                 (r["lambda_f_lat"], r["lambda_f_lon"]),
                 r["ind"],
                 check_status(r["status"]),
+            )
+            for r in rows
+        ]
+
+    def put_zone_change(self, change: ZoneChange) -> None:
+        """Record an operator's safe-zone change (``ZoneChangeLog``): the newest per key."""
+        with self._tx() as db:
+            db.execute(
+                "INSERT OR REPLACE INTO zone_changes (key, kind, payload, t_wall_s) "
+                "VALUES (?, ?, ?, ?)",
+                (change.key, change.kind, json.dumps(change.payload), float(change.t_wall_s)),
+            )
+
+    def zone_changes(self) -> builtins.list[ZoneChange]:
+        rows = self._query(
+            "SELECT key, kind, payload, t_wall_s FROM zone_changes ORDER BY t_wall_s"
+        )
+        return [
+            ZoneChange(
+                key=r["key"],
+                kind=r["kind"],
+                payload=json.loads(r["payload"]),
+                t_wall_s=r["t_wall_s"],
             )
             for r in rows
         ]
