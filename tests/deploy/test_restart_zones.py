@@ -1,10 +1,11 @@
 """Safe zones the operator added and closed from the map survive a CD killed with -9 and
 started again from its file (what ``Restart=on-failure`` does).
 
-Real parts: ``aeroresq companion run`` of a CD file (SQLite store, the Paradise ground map,
-the 08:30 fire), the map's own actions (:class:`SafeZoneActions`: ``AddSafeZone``, and a
+Real parts: ``aeroresq companion run`` of a CD file (SQLite store, or IoTDB on the CI
+single node, marked ``iotdb``; the Paradise ground map, the 08:30 fire), the map's own actions (:class:`SafeZoneActions`: ``AddSafeZone``, and a
 closure as ``UpdatePerimeter``) over gRPC, ``SIGKILL`` of the process group. What the
-restarted CD does is read from its store: where it routes a new request.
+restarted CD does is read from its store: where it routes a new request. On IoTDB the
+changes are the fleet's: a second CD started afterwards from its own file applies them too.
 """
 
 from __future__ import annotations
@@ -15,7 +16,8 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Callable
+import uuid
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -38,8 +40,29 @@ def _wait(what: str, fn: Callable[[], Any], proc: subprocess.Popen[bytes], err: 
     raise AssertionError(f"timed out waiting for {what}: {err.read_text()[-2000:]}")
 
 
+@pytest.fixture(params=["sqlite", pytest.param("iotdb", marks=pytest.mark.iotdb)])
+def store_uri(request: pytest.FixtureRequest, tmp_path: Path) -> Iterator[str]:
+    if request.param == "sqlite":
+        yield f"sqlite:{tmp_path / 'cd0.sqlite'}"
+        return
+    from companion.store.iotdb import IoTDBRequestStore
+    from sitl.iotdb import IoTDBCluster, load_state
+
+    state = load_state()
+    if state is None or "single" not in state:
+        pytest.skip("no IoTDB single node (python -m sitl.iotdb ci-start)")
+    nodes = IoTDBCluster.from_state(state["single"]).node_urls
+    db = "t_" + uuid.uuid4().hex[:12]
+    yield f"iotdb:{','.join(nodes)}/{db}"
+    s = IoTDBRequestStore(nodes, database=db)
+    s.drop_database()
+    s.close()
+
+
 @pytest.mark.slow
-def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(tmp_path: Path) -> None:
+def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(
+    tmp_path: Path, store_uri: str
+) -> None:
     from companion.store import open_store
     from groundstation.groundmap import ensure_groundmap
     from groundstation.livemap.actions import SafeZoneActions
@@ -51,14 +74,13 @@ def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(tmp_path
     from missions.proto.rpc import make_channel
 
     port_file = tmp_path / "cd0.port"
-    db = tmp_path / "cd0.sqlite"
     events = tmp_path / "cd0.events.jsonl"
     cfg = tmp_path / "cd0.toml"
     cfg.write_text(
         dump_config(
             {
                 "drone": {"id": "cd0", "role": "cd"},
-                "store": {"uri": f"sqlite:{db}"},
+                "store": {"uri": store_uri},
                 "mission": {
                     "fire": "paradise",
                     "at": "08:30",
@@ -75,11 +97,11 @@ def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(tmp_path
     )
     procs: list[subprocess.Popen[bytes]] = []
 
-    def start() -> tuple[subprocess.Popen[bytes], str]:
+    def start(conf: Path = cfg, port_file: Path = port_file) -> tuple[subprocess.Popen[bytes], str]:
         port_file.unlink(missing_ok=True)
-        err = tmp_path / f"cd0-{len(procs)}.stderr"
+        err = tmp_path / f"{conf.stem}-{len(procs)}.stderr"
         proc = subprocess.Popen(
-            [*CLI, "companion", "run", "--config", str(cfg)],
+            [*CLI, "companion", "run", "--config", str(conf)],
             stdout=subprocess.DEVNULL,
             stderr=open(err, "ab"),  # noqa: SIM115 - the child holds it
             start_new_session=True,
@@ -109,7 +131,7 @@ def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(tmp_path
                 )
                 .r_id
             )
-        store = open_store(f"sqlite:{db}")
+        store = open_store(store_uri)
         try:
             return _wait(
                 f"{r_id} routed",
@@ -146,6 +168,28 @@ def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(tmp_path
         again = route(target, 2, proc)
         assert again.safe_zone_id not in (None, "op1")
         assert again.safe_zone_id == first.safe_zone_id
+        if store_uri.startswith("iotdb:"):  # the fleet's database: a CD that joins later
+            cd1 = tmp_path / "cd1.toml"
+            cd1.write_text(cfg.read_text().replace("cd0", "cd1"))
+            start(cd1, tmp_path / "cd1.port")
+            late = _wait(
+                "cd1's restore",
+                lambda: (
+                    (tmp_path / "cd1.events.jsonl").exists()
+                    and "zones_restored" in (tmp_path / "cd1.events.jsonl").read_text()
+                ),
+                procs[-1],
+                tmp_path / "cd1-4.stderr",
+            )
+            assert late
+            got = [
+                e
+                for e in map(json.loads, (tmp_path / "cd1.events.jsonl").read_text().splitlines())
+                if e["kind"] == "zones_restored"
+            ]
+            assert [(e["zones"], e["perimeter"]) for e in got] == [
+                (["op1"], fire["properties"]["version_id"] + "+closed:op1")
+            ]
     finally:
         for p in procs:
             if p.poll() is None:
