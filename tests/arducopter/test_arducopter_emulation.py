@@ -7,6 +7,7 @@ import json
 from pathlib import Path
 
 import pytest
+from real_emulation import run_real_emulation
 
 from missions.errors import InputError
 from missions.geodesy import haversine_m
@@ -36,28 +37,17 @@ def test_autopilot_spec_names_the_drones_on_real_firmware() -> None:
 @pytest.mark.real_sitl
 @pytest.mark.slow
 def test_a_real_sd_flies_the_survey_the_base_station_uploaded(tmp_path: Path) -> None:
-    from sitl.arducopter import ArduCopterError, find_binary
-    from sitl.emulate.run import EmulateConfig, run_emulation
-
-    try:
-        find_binary()
-    except ArduCopterError as exc:
-        pytest.skip(str(exc))
     out = tmp_path / "em"
-    cfg = EmulateConfig(
-        fire="paradise",
-        at="07:45",
+    # Speedup 4: a real instance niced on a loaded 2-core host still gets through its
+    # ~30 s of EKF start and its climb within the survey time (bench arducopter).
+    report = run_real_emulation(
+        out,
+        autopilot="arducopter:sd0,cd0",
         fleet="small",
-        # Speedup 4: a real instance niced on a loaded 2-core host still gets through its
-        # ~30 s of EKF start and its climb within the survey time (bench arducopter).
         duration_s=200.0,
         max_time_s=300.0,
         speedup=4.0,
-        ignore_energy=True,
-        out=str(out),
-        extra={"autopilot": "arducopter:sd0,cd0"},
     )
-    report = run_emulation(cfg)
     real = json.loads((out / "real_autopilots.json").read_text())
     assert set(real["drones"]) == {"sd0", "cd0"}
     (up,) = real["sd_uploads"]  # the SD's survey, by the base station, over serial 1

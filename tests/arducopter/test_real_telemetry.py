@@ -8,6 +8,7 @@ from pathlib import Path
 from types import SimpleNamespace
 
 import pytest
+from real_emulation import run_real_emulation
 
 from groundstation.livemap.outdir import apply_telemetry
 from groundstation.livemap.state import LiveState
@@ -37,27 +38,17 @@ def test_a_firmware_row_carries_the_firmware_state_and_its_source() -> None:
 @pytest.mark.slow
 def test_the_map_shows_a_real_cd_climbing_in_the_firmware_modes(tmp_path: Path) -> None:
     from groundstation.livemap.outdir import OutDirFeed
-    from sitl.arducopter import ArduCopterError, find_binary
-    from sitl.emulate.run import EmulateConfig, run_emulation
 
-    try:
-        find_binary()
-    except ArduCopterError as exc:
-        pytest.skip(str(exc))
     out = tmp_path / "em"
-    cfg = EmulateConfig(
-        fire="paradise",
-        at="07:45",
+    # Short: the CD is in AUTO at 60 m about 30 s (wall) after the start on this host.
+    run_real_emulation(
+        out,
+        autopilot="arducopter:cd0",
         fleet="1+1",
-        # Short: the CD is in AUTO at 60 m about 30 s (wall) after the start on this host.
         duration_s=60.0,
         max_time_s=120.0,
         speedup=10.0,
-        ignore_energy=True,
-        out=str(out),
-        extra={"autopilot": "arducopter:cd0"},
     )
-    run_emulation(cfg)
     lines = [json.loads(x) for x in (out / "events" / "telemetry.jsonl").read_text().splitlines()]
     cd0 = [r for ln in lines if ln["kind"] == "tel" for r in ln["d"] if r[0] == "cd0"]
     sd0 = [r for ln in lines if ln["kind"] == "tel" for r in ln["d"] if r[0] == "sd0"]

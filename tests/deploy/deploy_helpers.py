@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -55,3 +58,21 @@ def encode_video(shared_data: Path, out: Path, *, n: int = 24, fps: float = 12.0
         w.write(cv2.resize(cv2.imread(str(p)), (320, 256)))
     w.release()
     return out
+
+
+def wait_for(
+    what: str,
+    fn: Callable[[], Any],
+    proc: subprocess.Popen[bytes],
+    err: Path,
+    timeout_s: float = 120.0,
+) -> Any:
+    """``fn()``'s first truthy answer while ``proc`` lives (its stderr ``err`` in the failure)."""
+    t_end = time.monotonic() + timeout_s
+    while time.monotonic() < t_end:
+        assert proc.poll() is None, err.read_text()[-3000:]
+        got = fn()
+        if got:
+            return got
+        time.sleep(0.2)
+    raise AssertionError(f"timed out waiting for {what}: {err.read_text()[-2000:]}")

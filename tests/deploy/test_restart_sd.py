@@ -15,13 +15,11 @@ import socket
 import sqlite3
 import subprocess
 import sys
-import time
-from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
-from deploy_helpers import HOME, sd_file
+from deploy_helpers import HOME, sd_file, wait_for
 
 from companion.deploy.tomlwrite import dump_config
 
@@ -35,17 +33,6 @@ def _free_port() -> int:
     port = int(s.getsockname()[1])
     s.close()  # nothing listens there until the CD comes up
     return port
-
-
-def _wait(what: str, fn: Callable[[], Any], proc: subprocess.Popen[bytes], err: Path) -> Any:
-    t_end = time.monotonic() + 120.0
-    while time.monotonic() < t_end:
-        assert proc.poll() is None, err.read_text()[-3000:]
-        got = fn()
-        if got:
-            return got
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}: {err.read_text()[-2000:]}")
 
 
 def _run(cfg: Path, name: str) -> tuple[subprocess.Popen[bytes], Path]:
@@ -137,7 +124,7 @@ def test_an_sd_killed_with_sigkill_resends_its_outbox_once_restarted(tmp_path: P
             # 1. The SD flies its mission; the CD it names is down: detections wait in the outbox.
             sd, sd_err = _run(sd_cfg, "sd0")
             procs.append(sd)
-            ports = _wait("the SD's port", lambda: _json(tmp_path / "sd.ports"), sd, sd_err)
+            ports = wait_for("the SD's port", lambda: _json(tmp_path / "sd.ports"), sd, sd_err)
             route = [
                 destination_deg(HOME[0], HOME[1], bearing_deg=90.0, distance_m=d)
                 for d in (100.0, 200.0, 300.0, 400.0)
@@ -158,7 +145,7 @@ def test_an_sd_killed_with_sigkill_resends_its_outbox_once_restarted(tmp_path: P
                     ((st.get("drones") or {}).get("sd0") or {}).get("outbox", {}).get("pending", 0)
                 )
 
-            _wait("detections in the outbox", lambda: pending() >= 3, sd, sd_err)
+            wait_for("detections in the outbox", lambda: pending() >= 3, sd, sd_err)
             os.killpg(sd.pid, signal.SIGKILL)  # no drain, no goodbye
             sd.wait(10)
             waiting = _pending(outbox)
@@ -167,10 +154,10 @@ def test_an_sd_killed_with_sigkill_resends_its_outbox_once_restarted(tmp_path: P
             # 2. The CD comes up; the SD is started again from the same file, as systemd does.
             cd, cd_err = _run(cd_file, "cd0")
             procs.append(cd)
-            _wait("the CD's port", lambda: (tmp_path / "cd0.port").exists(), cd, cd_err)
+            wait_for("the CD's port", lambda: (tmp_path / "cd0.port").exists(), cd, cd_err)
             sd, sd_err = _run(sd_cfg, "sd0")
             procs.append(sd)
-            _wait("the outbox to empty", lambda: not _pending(outbox), sd, sd_err)
+            wait_for("the outbox to empty", lambda: not _pending(outbox), sd, sd_err)
         finally:
             for p in procs:
                 if p.poll() is None:

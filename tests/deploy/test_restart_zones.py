@@ -15,29 +15,18 @@ import os
 import signal
 import subprocess
 import sys
-import time
 import uuid
-from collections.abc import Callable, Iterator
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import pytest
+from deploy_helpers import wait_for
 
 from companion.deploy.tomlwrite import dump_config
 
 CLI = [sys.executable, "-c", "import sys; from groundstation.cli import main; sys.exit(main())"]
 PERSON = (39.7596, -121.6219)
-
-
-def _wait(what: str, fn: Callable[[], Any], proc: subprocess.Popen[bytes], err: Path) -> Any:
-    t_end = time.monotonic() + 120.0
-    while time.monotonic() < t_end:
-        assert proc.poll() is None, err.read_text()[-3000:]
-        got = fn()
-        if got:
-            return got
-        time.sleep(0.2)
-    raise AssertionError(f"timed out waiting for {what}: {err.read_text()[-2000:]}")
 
 
 @pytest.fixture(params=["sqlite", pytest.param("iotdb", marks=pytest.mark.iotdb)])
@@ -107,7 +96,7 @@ def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(
             start_new_session=True,
         )
         procs.append(proc)
-        port = _wait(
+        port = wait_for(
             "the CD's port", lambda: port_file.exists() and port_file.read_text(), proc, err
         )
         return proc, f"127.0.0.1:{port.strip()}"
@@ -133,7 +122,7 @@ def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(
             )
         store = open_store(store_uri)
         try:
-            return _wait(
+            return wait_for(
                 f"{r_id} routed",
                 lambda: (r := store.get(r_id)) is not None and r.status.value == "ACTIVE" and r,
                 proc,
@@ -172,7 +161,7 @@ def test_a_restarted_cd_applies_the_zones_the_operator_added_and_closed(
             cd1 = tmp_path / "cd1.toml"
             cd1.write_text(cfg.read_text().replace("cd0", "cd1"))
             start(cd1, tmp_path / "cd1.port")
-            late = _wait(
+            late = wait_for(
                 "cd1's restore",
                 lambda: (
                     (tmp_path / "cd1.events.jsonl").exists()
