@@ -17,6 +17,7 @@ import asyncio
 import logging
 import threading
 from collections.abc import Mapping
+from concurrent.futures import Future
 from typing import Any
 
 from missions.mavlink import LinkConfig, Vehicle
@@ -75,13 +76,12 @@ class RealTelemetry:
         self._thread = threading.Thread(
             target=self._loop.run_forever, name="real-telemetry", daemon=True
         )
-        self._stopping: asyncio.Event | None = None
-        self._tasks: list[asyncio.Future[None]] = []
+        self._tasks: list[Future[None]] = []
 
     def start(self) -> RealTelemetry:
         self._thread.start()
         for d, url in self.urls.items():
-            self._tasks.append(asyncio.run_coroutine_threadsafe(self._hold(d, url), self._loop))  # type: ignore[arg-type]
+            self._tasks.append(asyncio.run_coroutine_threadsafe(self._hold(d, url), self._loop))
         return self
 
     async def _hold(self, drone: str, url: str) -> None:
