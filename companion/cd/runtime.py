@@ -23,6 +23,7 @@ from companion.cd.events import EventLog
 from companion.cd.reroute import Rerouter
 from companion.cd.service import CoordinatorService, GrpcBaseStation
 from companion.cd.walk import WALK_INTERVAL_S, GuidedWalk
+from companion.cd.zonelog import ZoneMemory
 from companion.cd.zones import zone_handler
 from companion.escape import load_groundmap, load_safe_zones, make_planner
 from companion.escape.congestion import TrafficLoad
@@ -32,12 +33,12 @@ from companion.escape.route import EscapePlanner, SafeZone
 from companion.fleet.election import Role
 from companion.fleet.heartbeat import HeartbeatConfig
 from companion.fleet.runtime import FleetMember
-from companion.store.base import RequestStore
+from companion.store.base import RequestStore, ZoneChangeLog
 from companion.store.buffered import BufferedStore
 from missions.clock import Clock, SystemClock
 from missions.errors import MissingDataError
 from missions.perimeter import Perimeter
-from missions.plan_items import cd_mission_items
+from missions.plan_items import CD_SPEED_MPS, cd_mission_items
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import FleetTLS, bind, make_server, write_atomic_text
@@ -75,6 +76,8 @@ class CdConfig:
     mavlink_url: str | None = None  # this CD's autopilot: fly to the hover point
     hover_latlon: tuple[float, float] | None = None
     hover_alt_m: float = 60.0
+    # the base station uploaded the hover mission over its own link: read back, not re-sent
+    hover_preloaded: bool = False
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -166,10 +169,19 @@ class CoordinatorProcess:
         )
         # New fire versions (UpdatePerimeter) rebuild the planner and reroute ACTIVE requests.
         self.rerouter = Rerouter(self.cd)
+        # The operator's zone changes are kept in the store and applied again on a restart.
+        self.zones = (
+            ZoneMemory(self.store, rerouter=self.rerouter, events=self.events)
+            if isinstance(self.store, ZoneChangeLog)
+            else None
+        )
+        on_perimeter: Callable[[Any], str] = self.rerouter.on_update_perimeter
+        on_add_zone: Callable[[Any], str] = zone_handler(self.rerouter)
+        if self.zones is not None:
+            on_perimeter = self.zones.on_perimeter(on_perimeter)
+            on_add_zone = self.zones.on_add_zone(on_add_zone)
         self.service = CoordinatorService(
-            self.cd,
-            on_perimeter=self.rerouter.on_update_perimeter,
-            on_add_zone=zone_handler(self.rerouter),
+            self.cd, on_perimeter=on_perimeter, on_add_zone=on_add_zone
         )
         # SubmitRequest handlers block on the store's write-ahead; with 8 workers a slow store
         # left none for Heartbeat, and peers declared a live CD lost. Idle threads cost nothing.
@@ -219,6 +231,8 @@ class CoordinatorProcess:
         st = self.status()
         tel = flight.telemetry() if flight is not None else None
         st["position"] = None if tel is None else [tel.lat_deg, tel.lon_deg, tel.alt_m]
+        err = getattr(flight, "error", None)  # e.g. a preloaded mission that differs: not flown
+        st["flight_error"] = None if err is None else f"{type(err).__name__}: {err}"
         return st
 
     def stop(self) -> None:
@@ -255,7 +269,11 @@ class CoordinatorProcess:
         return left
 
     def _fly_to_hover(self) -> Any:
-        """Take off and loiter at the hover point (§4.2) through the CD's own MAVLink vehicle."""
+        """Take off and loiter at the hover point (§4.2) through the CD's own MAVLink vehicle.
+
+        ``hover_preloaded``: the autopilot already holds the hover mission (the base station
+        uploaded it); it is read back and compared, and a different one is not flown.
+        """
         # deferred: loads pymavlink only when needed
         from companion.mavlink.flight import MavlinkFlight, scaled_link
 
@@ -275,9 +293,10 @@ class CoordinatorProcess:
                 home_latlon=self.cfg.hover_latlon,
                 hover_latlon=self.cfg.hover_latlon,
                 alt_m=self.cfg.hover_alt_m,
-                speed_mps=10.0,
+                speed_mps=CD_SPEED_MPS,
             ),
-            speed_mps=10.0,
+            speed_mps=CD_SPEED_MPS,
+            preloaded=self.cfg.hover_preloaded,
         )
         return flight
 
@@ -355,6 +374,11 @@ class CoordinatorProcess:
                 target=self._join_fleet, name=f"{self.cfg.c_id}-fleet", daemon=True
             )
             joiner.start()
+        if self.zones is not None:  # before serving: new requests see the operator's zones
+            p = self.cfg.perimeter
+            self.zones.restore(
+                started_version_wall_s=p.time_utc.timestamp() if p and p.time_utc else None
+            )
         self.cd.start()
         self.server.start()
         if self.cfg.port_file:
