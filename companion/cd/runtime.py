@@ -178,6 +178,8 @@ class CoordinatorProcess:
         self._stop = threading.Event()
         self.member: Any = None  # companion.fleet.runtime.FleetMember once joined
         self.flight: Any = None  # its own autopilot link, once flying (live health reads it)
+        self.left: Any = None  # companion.fleet.failsafe.FleetLeave once its autopilot took over
+        self._refusing: str | None = None
         self.on_tick: Callable[[], None] | None = None  # called once per main-loop turn
 
     def status(self) -> dict[str, Any]:
@@ -200,6 +202,7 @@ class CoordinatorProcess:
             "fleet_term": None if self.member is None else self.member.node.term,
             "fleet_errors": [] if self.member is None else self.member.runner.errors[-5:],
             "recoveries": self._recoveries(),
+            "left_fleet": None if self.left is None else self.left.summary(),
         }
 
     def _recoveries(self) -> list[dict[str, Any]]:
@@ -335,7 +338,8 @@ class CoordinatorProcess:
         member.attach(self.service)
 
         self.cd.refuse_reason = lambda: (
-            "the fleet declared it lost" if member.node.role is Role.EVICTED else None
+            self._refusing
+            or ("the fleet declared it lost" if member.node.role is Role.EVICTED else None)
         )
         self.member = member.start()
         log.info(
@@ -344,6 +348,45 @@ class CoordinatorProcess:
             len(fleet["cds"]),
             len(fleet.get("sds") or {}),
         )
+
+    def _check_autopilot(self, flight: Any) -> None:
+        """The autopilot took over (failsafe RTL/LAND): hand the requests over and leave."""
+        probe = getattr(flight, "takeover", None)
+        t = probe() if probe is not None and self.left is None else None
+        if t is None:
+            return
+        # deferred: the fleet layer is loaded by _join_fleet, only in a fleet
+        from companion.fleet.failsafe import FleetLeave, leave_fleet
+
+        reason = t.describe()
+        self.events.write(
+            "autopilot_takeover", c_id=self.cfg.c_id, takeover=t.kind.value, reason=reason
+        )
+
+        def refuse(why: str) -> None:
+            self._refusing = why
+            if self.cd.refuse_reason is None:
+                self.cd.refuse_reason = lambda: self._refusing
+
+        if self.member is None:  # not in a fleet (yet): only stop taking requests
+            refuse(reason)
+            self.left = FleetLeave(
+                cd_id=self.cfg.c_id,
+                reason=reason,
+                was_client=False,
+                t_s=self.clock.monotonic(),
+                moved=None,
+                reported=False,
+            )
+            return
+        self.left = leave_fleet(
+            self.member,
+            reason=reason,
+            clock=self.clock,
+            base_station=self.bs._stub if self.bs is not None else None,
+            refuse=refuse,
+        )
+        self.events.write("left_fleet", **self.left.summary())
 
     def run(self) -> int:
         flight = self._fly_to_hover() if self.cfg.mavlink_url and self.cfg.hover_latlon else None
@@ -367,6 +410,8 @@ class CoordinatorProcess:
             if self.on_tick is not None:  # e.g. the systemd watchdog (companion.deploy)
                 self.on_tick()
             self.flush_buffered()
+            if flight is not None:
+                self._check_autopilot(flight)
             if flight is not None and self.member is not None and self.cfg.base_station:
                 members = self._follow_hover_plan(flight, members)
             if self.cfg.status_file:

@@ -93,6 +93,7 @@ def reply_to_pb(
         accepted=reply.accepted,
         reason=reply.reason,
         sender_evicted=reply.evicted,
+        leaving=reply.leaving,
         relayed=[
             reply_to_pb(r, seq=seq, t_wall_s=t_wall_s, client_id=client_id) for r in reply.relayed
         ],
@@ -107,6 +108,7 @@ def reply_from_pb(msg: pb.HeartbeatReply) -> BeatReply:
         load_m=msg.load.load_m,
         evicted=msg.sender_evicted,
         reason=msg.reason,
+        leaving=msg.leaving,
         # One level only: a member's answer never carries relayed ones of its own.
         relayed=tuple(replace(reply_from_pb(r), relayed=()) for r in msg.relayed),
     )

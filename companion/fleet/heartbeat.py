@@ -126,6 +126,7 @@ class BeatReply:
     evicted: bool = False
     reason: str = ""
     relayed: tuple[BeatReply, ...] = ()
+    leaving: bool = False  # its autopilot took over: drop it from the view now
 
 
 @dataclass(frozen=True)

@@ -55,6 +55,7 @@ class CdLoss:
     was_client: bool
     survivors: tuple[str, ...]
     loads_m: dict[str, float]
+    leaving: bool = False  # it said its autopilot took over (failsafe), not silence
 
     @property
     def silent_for_s(self) -> float:
@@ -149,6 +150,8 @@ class CoordinatorNode:
         self.former_client: str | None = None
         self.last_client_s: float = clock.monotonic()
         self.losses: list[CdLoss] = []
+        self.leaving: str | None = None  # why this CD leaves (its autopilot took over)
+        self.leaving_peers: set[str] = set()  # peers that answered "leaving"
         self.role_log: list[RoleChange] = [RoleChange(cd_id, self.role, 1, clock.monotonic())]
         self._seq = 0
         self._lock = threading.RLock()
@@ -258,6 +261,13 @@ class CoordinatorNode:
         with self._lock:
             self.liveness.link_restored(peer_id)
 
+    def leave(self, reason: str) -> None:
+        """Leave the fleet for good (this CD's autopilot took over): stop beating, and answer
+        every beat with ``leaving``, which makes the client drop this CD at once."""
+        with self._lock:
+            self.leaving = reason
+            self._set_role(Role.EVICTED)
+
     # -- inbound ---------------------------------------------------------------------
     def handle_beat(self, beat: Beat) -> BeatReply:
         """A beat from the client or a candidate: grant, update the view and loads, answer.
@@ -284,6 +294,10 @@ class CoordinatorNode:
             now = self.clock.monotonic()
             self.liveness.observe(beat.sender_id)
             load = float(self.load_fn())
+            if self.leaving is not None:
+                return BeatReply(
+                    self.cd_id, self.term, False, load, reason=self.leaving, leaving=True
+                )
             if self.role is Role.EVICTED:
                 return BeatReply(
                     self.cd_id, self.term, False, load, evicted=False, reason="I am evicted"
@@ -391,11 +405,17 @@ class CoordinatorNode:
         for p in peers:
             r = got.get(p)
             if isinstance(r, BeatReply):
-                replies[p] = r
-                self.liveness.observe(p)
-                for rr in r.relayed:
-                    replies.setdefault(rr.sender_id, rr)
-                    self.liveness.observe(rr.sender_id)
+                for i, rr in enumerate((r, *r.relayed)):
+                    who = p if i == 0 else rr.sender_id
+                    if rr.leaving:  # an answer, but a goodbye: lost now, not after the window
+                        self.liveness.link_lost(who)
+                        self.leaving_peers.add(who)
+                        continue
+                    if i == 0:
+                        replies[p] = rr
+                    else:
+                        replies.setdefault(who, rr)
+                    self.liveness.observe(who)
         return replies
 
     def _handle_replies(self, replies: dict[str, BeatReply]) -> bool:
@@ -507,6 +527,7 @@ class CoordinatorNode:
                 was_client=(cd == self.former_client),
                 survivors=survivors,
                 loads_m={m: self.loads_m.get(m, 0.0) for m in survivors},
+                leaving=cd in self.leaving_peers,
             )
             losses.append(loss)
             self.election.evicted.add(cd)

@@ -77,7 +77,16 @@ class LossReporter:
                 role="cd",
                 reported_by=self.reporter_id,
                 last_seen_wall_s=self.clock.wall() - (loss.detected_at_s - loss.last_seen_s),
-                reason=f"missed heartbeats for {loss.silent_for_s:.1f} s (term {loss.term})",
+                reason=(
+                    f"left the fleet: its autopilot took over (term {loss.term})"
+                    if loss.leaving
+                    else f"missed heartbeats for {loss.silent_for_s:.1f} s (term {loss.term})"
+                ),
+                cause=(
+                    pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE
+                    if loss.leaving
+                    else pb.LOSS_CAUSE_MISSED_HEARTBEATS
+                ),
             )
         )
 
@@ -89,6 +98,7 @@ class LossReporter:
                 reported_by=self.reporter_id,
                 last_seen_wall_s=self.clock.wall() - (loss.detected_at_s - loss.last_seen_s),
                 reason=f"missed heartbeats for {loss.detected_at_s - loss.last_seen_s:.1f} s",
+                cause=pb.LOSS_CAUSE_MISSED_HEARTBEATS,
             )
         )
 

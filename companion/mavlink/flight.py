@@ -20,6 +20,7 @@ from concurrent.futures import Future
 from dataclasses import dataclass, replace
 from typing import Any, Protocol, TypeVar, runtime_checkable
 
+from companion.mavlink.takeover import AutopilotTakeover, detect_takeover
 from missions.clock import Clock
 from missions.errors import AeroResQError
 from missions.geodesy import haversine_m
@@ -255,6 +256,7 @@ class MavlinkFlight:
         self._items: list[MissionItem] = []
         self._flying: Future[None] | None = None
         self.error: BaseException | None = None
+        self._commanded_home = False  # rtl() was called: a homeward mode is ours
 
     def _call(self, coro: Coroutine[Any, Any, T], timeout_s: float | None = 120.0) -> T:
         fut: Future[T] = asyncio.run_coroutine_threadsafe(coro, self._loop)
@@ -317,7 +319,13 @@ class MavlinkFlight:
 
     def rtl(self, *, timeout_s: float | None = 60.0) -> None:
         """Fly home and land now (RTL): a drone handed off, or one told to come back."""
+        self._commanded_home = True
         self._call(self.vehicle.rtl(), timeout_s=timeout_s)
+
+    def takeover(self) -> AutopilotTakeover | None:
+        """Whether the autopilot took the drone over (failsafe RTL/LAND, a mode change not
+        commanded here, a failed pack on the ground); see :mod:`companion.mavlink.takeover`."""
+        return detect_takeover(self._mav.state, commanded_home=self._commanded_home)
 
     def wait_airborne(self, timeout_s: float | None = None) -> None:
         """Block until ``fly()`` has the vehicle in AUTO (raises what went wrong)."""

@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 from shapely.geometry import Point
 
 from companion.mavlink.flight import FlightLink
+from companion.mavlink.takeover import AutopilotTakeover
 from companion.perception.base import Detector, Frame, FrameSource
 from companion.sd.ground import person_spots
 from companion.sd.outbox import Outbox, OutboxEntry
@@ -78,6 +79,8 @@ class SdStats:
     fires_known: int = 0
     detect_ms: list[float] = field(default_factory=list)
     acked_r_ids: list[str] = field(default_factory=list)  # new requests the CDs confirmed
+    # The autopilot took over (companion.mavlink.takeover): kind, mode, text, fleet times.
+    takeover: dict[str, Any] | None = None
 
 
 def stamp(stamps: pb.Stamps, stage: str) -> None:
@@ -158,6 +161,8 @@ class ServiceDrone:
         self._send_lock = threading.Lock()
         self._stop = threading.Event()
         self._reported_fires: list[tuple[float, float]] = []
+        self.takeover: AutopilotTakeover | None = None  # set once: the survey stops
+        self._leave_reported = False
 
     def set_coordinators(self, coordinators: Sequence[CoordinatorPeer]) -> None:
         """Send to these CDs from now on (a registry's peer list changes as CDs come and go)."""
@@ -351,17 +356,71 @@ class ServiceDrone:
                 self.clock.sleep(min(next_t - now, self.frame_interval_s))
                 continue
             next_t += self.frame_interval_s
-            try:
-                self.process_frame(next(self._frames))
-            except StopIteration:
-                break
-            except Exception:
-                log.exception("%s: frame failed", self.sd_id)
+            if self.takeover is None:
+                try:
+                    self.process_frame(next(self._frames))
+                except StopIteration:
+                    break
+                except Exception:
+                    log.exception("%s: frame failed", self.sd_id)
             try:
                 self.flush_outbox()
             except Exception:
                 log.exception("%s: outbox flush failed", self.sd_id)
         return self.stats
+
+    # ---- the autopilot takes over ------------------------------------------------------------
+    def check_autopilot(self) -> AutopilotTakeover | None:
+        """Stop surveying once the autopilot took the drone over, and tell the base station.
+
+        Called every second or so (the process loop). Returns the takeover the first time it
+        is seen. The outbox keeps sending (the frame loop flushes it until it is empty), and
+        the base station gets ``ReportLostDrone`` for this drone with cause
+        ``AUTOPILOT_FAILSAFE``, retried until it answers, so it re-partitions the unflown
+        waypoints now instead of after the CDs' heartbeat timeout.
+        """
+        first = None
+        if self.takeover is None:
+            probe = getattr(self.flight, "takeover", None)
+            t = probe() if probe is not None else None
+            if t is None:
+                return None
+            self.takeover = first = t
+            self.stats.takeover = {
+                "kind": t.kind.value,
+                "mode": t.mode,
+                "text": t.text,
+                "armed": t.armed,
+                "seen_fleet_s": self.clock.wall(),
+                "reported_fleet_s": None,
+            }
+            log.warning("%s: %s; survey stopped, leaving the fleet", self.sd_id, t.describe())
+        if not self._leave_reported and self._bs is not None:
+            self._leave_reported = self._report_leaving(self.takeover)
+        return first
+
+    def _report_leaving(self, t: AutopilotTakeover) -> bool:
+        assert self._bs is not None
+        try:
+            self._bs.ReportLostDrone(
+                pb.LostDrone(
+                    drone_id=self.sd_id,
+                    role="sd",
+                    reported_by=self.sd_id,
+                    last_seen_wall_s=self.clock.wall(),
+                    reason=t.describe(),
+                    cause=pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE,
+                ),
+                timeout=self.submit_timeout_s,
+            )
+        except grpc.RpcError as exc:
+            log.warning(
+                "%s: base station did not take the leave report: %s", self.sd_id, exc.code()
+            )
+            return False
+        if self.stats.takeover is not None:
+            self.stats.takeover["reported_fleet_s"] = self.clock.wall()
+        return True
 
     def stop(self) -> None:
         self._stop.set()

@@ -286,6 +286,11 @@ class ServiceDroneProcess:
             t.start()
             self._threads.append(t)
         while any(t.is_alive() for t in self._threads) and not self._stop.is_set():
+            for d in self.drones.values():
+                try:
+                    d.check_autopilot()  # a failsafe RTL/LAND: stop surveying, tell the base
+                except Exception:
+                    log.exception("%s: autopilot check failed", d.sd_id)
             if self.cfg.status_file:
                 write_atomic_text(self.cfg.status_file, json.dumps(self.status()))
             if self.on_tick is not None:  # e.g. the systemd watchdog (companion.deploy)

@@ -25,6 +25,7 @@ from missions.proto.limits import MAX_FLEET
 from missions.proto.rpc import (
     abort_invalid,
     abort_status,
+    peer_caller,
     require_latlon,
     require_text,
     require_time,
@@ -144,6 +145,17 @@ class BaseStationService(pbg.BaseStationServicer):
         if request.role not in ("cd", "sd"):
             abort_invalid(context, "role", f"{request.role!r} is not 'cd' or 'sd'")
         require_text(context, "reported_by", request.reported_by)
+        caller = peer_caller(context)
+        self_report = request.drone_id == request.reported_by
+        if (caller is not None and caller.role == "sd" and not self_report) or (
+            self_report and request.cause != pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE
+        ):
+            # A drone reports only its own autopilot's failsafe; losses of others come from CDs.
+            abort_status(
+                context,
+                grpc.StatusCode.PERMISSION_DENIED,
+                f"{request.reported_by} may report only itself, and only an autopilot failsafe",
+            )
         if self.known_drones is not None:
             role = self.known_drones.get(request.drone_id)
             if role is None:

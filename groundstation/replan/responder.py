@@ -32,11 +32,20 @@ from missions.clock import Clock
 from missions.items import MissionItem
 from missions.partition import InsufficientFleet
 from missions.perimeter import Perimeter
+from missions.proto import aeroresq_pb2 as pb
 
 LatLon = tuple[float, float]
 __all__ = ["LossResponder", "survey_waypoints", "unflown"]
 
 SdState = Mapping[str, tuple[LatLon | None, int | None]]  # sd -> (position, current mission seq)
+
+# ``LostDrone.cause`` -> the loss's reason in the responder's record and the report.
+CAUSES: dict[int, str] = {
+    pb.LOSS_CAUSE_UNSPECIFIED: "lost",
+    pb.LOSS_CAUSE_MISSED_HEARTBEATS: "missed heartbeats",
+    pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE: "autopilot failsafe",
+}
+AUTOPILOT_FAILSAFE = CAUSES[pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE]
 
 
 @dataclass
@@ -62,24 +71,34 @@ class LossResponder:
     refused: list[str] = field(default_factory=list)  # perimeter replans the energy check refused
     flown: list[LatLon] = field(default_factory=list)  # waypoints flown under replaced missions
     not_started: set[str] = field(default_factory=set)  # SDs that did not take their last plan
+    # One entry per drone: cause ("autopilot failsafe", "missed heartbeats"), reason, when it
+    # was reported and when its replan was done (fleet s), and what that did.
+    causes: dict[str, dict[str, Any]] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        self._q: queue.Queue[tuple[str, str, float] | None] = queue.Queue()
+        self._q: queue.Queue[tuple[str, str, float, str, str] | None] = queue.Queue()
         self._versions: list[Perimeter] = []
         self._thread = threading.Thread(target=self._work, name="loss-responder", daemon=True)
         self._thread.start()
 
     def __call__(self, msg: Any) -> None:
         """``BaseStationService(on_lost_drone=...)`` hook: queue the report."""
-        self.report(drone_id=str(msg.drone_id), role=str(msg.role))
+        self.report(
+            drone_id=str(msg.drone_id),
+            role=str(msg.role),
+            cause=CAUSES.get(int(getattr(msg, "cause", 0)), "lost"),
+            reason=str(getattr(msg, "reason", "")),
+        )
 
-    def report(self, *, drone_id: str, role: str) -> None:
-        self._q.put((drone_id, role, self.clock.monotonic()))
+    def report(self, *, drone_id: str, role: str, cause: str = "lost", reason: str = "") -> None:
+        """Queue one loss; ``cause`` is a :data:`CAUSES` value (an autopilot failsafe is a
+        loss like any other, reported by the drone itself before any heartbeat timeout)."""
+        self._q.put((drone_id, role, self.clock.monotonic(), cause, reason))
 
     def perimeter_changed(self, version: Perimeter) -> None:
         """A new perimeter version: re-plan the SDs over its unsurveyed part (queued)."""
         self._versions.append(version)
-        self._q.put((str(version.version_id), "perimeter", self.clock.monotonic()))
+        self._q.put((str(version.version_id), "perimeter", self.clock.monotonic(), "", ""))
 
     def _work(self) -> None:
         while True:
@@ -87,11 +106,13 @@ class LossResponder:
             try:
                 if job is None:
                     return
-                drone, role, t = job
+                drone, role, t, cause, reason = job
                 if role == "perimeter":
                     self.follow(self._versions.pop(0))
                 else:
-                    self.handle(drone_id=drone, role=role, detected_at_s=t)
+                    self.handle(
+                        drone_id=drone, role=role, detected_at_s=t, cause=cause, reason=reason
+                    )
             except Exception as exc:  # keep serving later reports; say what failed
                 self.errors.append(f"{type(exc).__name__}: {exc}")
             finally:
@@ -146,12 +167,37 @@ class LossResponder:
         return res
 
     def handle(
-        self, *, drone_id: str, role: str, detected_at_s: float | None = None
+        self,
+        *,
+        drone_id: str,
+        role: str,
+        detected_at_s: float | None = None,
+        cause: str = "lost",
+        reason: str = "",
     ) -> SdReplan | HoverReplan | None:
         """Replan for one lost drone now (``report`` queues it instead)."""
         if drone_id in self.lost:
             return None
+        t_s = self.clock.monotonic() if detected_at_s is None else detected_at_s
+        rec: dict[str, Any] = {"role": role, "cause": cause, "reason": reason, "reported_s": t_s}
+        self.causes.setdefault(drone_id, rec)
+        try:
+            res = self._replan(
+                drone_id=drone_id, role=role, detected_at_s=detected_at_s, cause=cause
+            )
+        except Exception as exc:
+            rec["done_s"], rec["did"] = self.clock.monotonic(), f"{type(exc).__name__}: {exc}"
+            raise
+        rec["done_s"] = self.clock.monotonic()
+        rec["did"] = _what_it_did(res)
+        return res
+
+    def _replan(
+        self, *, drone_id: str, role: str, detected_at_s: float | None, cause: str
+    ) -> SdReplan | HoverReplan | None:
         if role == "sd":
+            if drone_id not in self.missions and cause == AUTOPILOT_FAILSAFE:
+                return None  # sent home after a handoff, or never planned: nothing to move
             if drone_id not in self.missions:
                 raise KeyError(f"lost SD {drone_id!r} has no known mission")
             self.lost.add(drone_id)
@@ -216,3 +262,14 @@ class LossResponder:
             raise ValueError(f"lost drone {drone_id!r} has role {role!r}; expected 'sd' or 'cd'")
         self.results.append(res)
         return res
+
+
+def _what_it_did(res: SdReplan | HoverReplan | None) -> str:
+    if res is None:
+        return "nothing to re-plan"
+    if isinstance(res, SdReplan):
+        return (
+            f"{res.n_unsurveyed} unflown waypoints re-partitioned over {len(res.parts)} SDs"
+            f" ({len(res.uploaded)} uploaded, {len(res.failed)} failed)"
+        )
+    return f"hover points re-planned for {len(res.after)} CDs"

@@ -16,10 +16,19 @@ class RequestStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     PENDING: _ClassVar[RequestStatus]
     ACTIVE: _ClassVar[RequestStatus]
     PROCESSED: _ClassVar[RequestStatus]
+
+class LossCause(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    LOSS_CAUSE_UNSPECIFIED: _ClassVar[LossCause]
+    LOSS_CAUSE_MISSED_HEARTBEATS: _ClassVar[LossCause]
+    LOSS_CAUSE_AUTOPILOT_FAILSAFE: _ClassVar[LossCause]
 REQUEST_STATUS_UNSPECIFIED: RequestStatus
 PENDING: RequestStatus
 ACTIVE: RequestStatus
 PROCESSED: RequestStatus
+LOSS_CAUSE_UNSPECIFIED: LossCause
+LOSS_CAUSE_MISSED_HEARTBEATS: LossCause
+LOSS_CAUSE_AUTOPILOT_FAILSAFE: LossCause
 
 class LatLon(_message.Message):
     __slots__ = ("lat_deg", "lon_deg")
@@ -162,7 +171,7 @@ class HeartbeatRequest(_message.Message):
     def __init__(self, sender_id: _Optional[str] = ..., seq: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., loads: _Optional[_Iterable[_Union[CdLoad, _Mapping]]] = ..., client_id: _Optional[str] = ..., term: _Optional[int] = ..., evicted: _Optional[_Iterable[str]] = ..., group_size: _Optional[int] = ...) -> None: ...
 
 class HeartbeatReply(_message.Message):
-    __slots__ = ("responder_id", "seq", "t_wall_s", "load", "client_id", "term", "accepted", "reason", "sender_evicted", "relayed")
+    __slots__ = ("responder_id", "seq", "t_wall_s", "load", "client_id", "term", "accepted", "reason", "sender_evicted", "relayed", "leaving")
     RESPONDER_ID_FIELD_NUMBER: _ClassVar[int]
     SEQ_FIELD_NUMBER: _ClassVar[int]
     T_WALL_S_FIELD_NUMBER: _ClassVar[int]
@@ -173,6 +182,7 @@ class HeartbeatReply(_message.Message):
     REASON_FIELD_NUMBER: _ClassVar[int]
     SENDER_EVICTED_FIELD_NUMBER: _ClassVar[int]
     RELAYED_FIELD_NUMBER: _ClassVar[int]
+    LEAVING_FIELD_NUMBER: _ClassVar[int]
     responder_id: str
     seq: int
     t_wall_s: float
@@ -183,7 +193,8 @@ class HeartbeatReply(_message.Message):
     reason: str
     sender_evicted: bool
     relayed: _containers.RepeatedCompositeFieldContainer[HeartbeatReply]
-    def __init__(self, responder_id: _Optional[str] = ..., seq: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., load: _Optional[_Union[CdLoad, _Mapping]] = ..., client_id: _Optional[str] = ..., term: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., sender_evicted: _Optional[bool] = ..., relayed: _Optional[_Iterable[_Union[HeartbeatReply, _Mapping]]] = ...) -> None: ...
+    leaving: bool
+    def __init__(self, responder_id: _Optional[str] = ..., seq: _Optional[int] = ..., t_wall_s: _Optional[float] = ..., load: _Optional[_Union[CdLoad, _Mapping]] = ..., client_id: _Optional[str] = ..., term: _Optional[int] = ..., accepted: _Optional[bool] = ..., reason: _Optional[str] = ..., sender_evicted: _Optional[bool] = ..., relayed: _Optional[_Iterable[_Union[HeartbeatReply, _Mapping]]] = ..., leaving: _Optional[bool] = ...) -> None: ...
 
 class ReassignRequest(_message.Message):
     __slots__ = ("from_c_id", "to_c_id", "r_ids", "epoch", "issued_by", "t_wall_s")
@@ -384,18 +395,20 @@ class FireReport(_message.Message):
     def __init__(self, sd_id: _Optional[str] = ..., t_wall_s: _Optional[float] = ..., location: _Optional[_Union[LatLon, _Mapping]] = ..., conf: _Optional[float] = ..., label: _Optional[str] = ..., outside_by_m: _Optional[float] = ...) -> None: ...
 
 class LostDrone(_message.Message):
-    __slots__ = ("drone_id", "role", "reported_by", "last_seen_wall_s", "reason")
+    __slots__ = ("drone_id", "role", "reported_by", "last_seen_wall_s", "reason", "cause")
     DRONE_ID_FIELD_NUMBER: _ClassVar[int]
     ROLE_FIELD_NUMBER: _ClassVar[int]
     REPORTED_BY_FIELD_NUMBER: _ClassVar[int]
     LAST_SEEN_WALL_S_FIELD_NUMBER: _ClassVar[int]
     REASON_FIELD_NUMBER: _ClassVar[int]
+    CAUSE_FIELD_NUMBER: _ClassVar[int]
     drone_id: str
     role: str
     reported_by: str
     last_seen_wall_s: float
     reason: str
-    def __init__(self, drone_id: _Optional[str] = ..., role: _Optional[str] = ..., reported_by: _Optional[str] = ..., last_seen_wall_s: _Optional[float] = ..., reason: _Optional[str] = ...) -> None: ...
+    cause: LossCause
+    def __init__(self, drone_id: _Optional[str] = ..., role: _Optional[str] = ..., reported_by: _Optional[str] = ..., last_seen_wall_s: _Optional[float] = ..., reason: _Optional[str] = ..., cause: _Optional[_Union[LossCause, str]] = ...) -> None: ...
 
 class HoverPlanRequest(_message.Message):
     __slots__ = ("c_ids", "requested_by")

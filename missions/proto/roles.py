@@ -53,7 +53,8 @@ ROLE_TABLE: Mapping[str, Rule] = {
     f"{_PKG}ServiceDrone/Heartbeat": _rule("cd", "sender_id"),
     f"{_PKG}ServiceDrone/AssignMission": _rule("bs"),
     f"{_PKG}BaseStation/ReportFire": _rule("sd", "sd_id"),
-    f"{_PKG}BaseStation/ReportLostDrone": _rule("cd", "reported_by"),
+    # An SD reports itself when its autopilot takes over (the service checks it is itself).
+    f"{_PKG}BaseStation/ReportLostDrone": _rule("cd,sd", "reported_by"),
     f"{_PKG}BaseStation/HoverPlan": _rule("cd", "requested_by"),
     f"{_PKG}BaseStation/NoEscapeRoute": _rule("cd", "c_id"),
     # Fallback intake: an SD that no CD answers submits to the base station.
