@@ -179,6 +179,7 @@ class CoordinatorProcess:
         self.member: Any = None  # companion.fleet.runtime.FleetMember once joined
         self.flight: Any = None  # its own autopilot link, once flying (live health reads it)
         self.left: Any = None  # companion.fleet.failsafe.FleetLeave once its autopilot took over
+        self._fleet_mtime_ns = 0
         self._refusing: str | None = None
         self.on_tick: Callable[[], None] | None = None  # called once per main-loop turn
 
@@ -322,6 +323,7 @@ class CoordinatorProcess:
         while not path.exists():
             if self._stop.wait(0.2):
                 return
+        self._fleet_mtime_ns = path.stat().st_mtime_ns
         fleet = json.loads(path.read_text())
         member = FleetMember.build(
             cd_id=self.cfg.c_id,
@@ -348,6 +350,25 @@ class CoordinatorProcess:
             len(fleet["cds"]),
             len(fleet.get("sds") or {}),
         )
+
+    def _follow_fleet_file(self) -> list[str]:
+        """Beat the SDs a rewritten fleet file adds (a spare started mid-run); returns them."""
+        if self.member is None or not self.cfg.fleet_file:
+            return []
+        path = Path(self.cfg.fleet_file)
+        try:
+            mtime = path.stat().st_mtime_ns
+            if mtime == self._fleet_mtime_ns:
+                return []
+            fleet = json.loads(path.read_text())
+        except (OSError, ValueError) as exc:  # half-written or gone: read it next turn
+            log.debug("%s: fleet file %s: %s", self.cfg.c_id, path, exc)
+            return []
+        self._fleet_mtime_ns = mtime
+        new: list[str] = self.member.watch_sds(fleet.get("sds") or {})
+        if new:
+            self.events.write("sds_joined", c_id=self.cfg.c_id, sds=new)
+        return new
 
     def _check_autopilot(self, flight: Any) -> None:
         """The autopilot took over (failsafe RTL/LAND): hand the requests over and leave."""
@@ -410,6 +431,7 @@ class CoordinatorProcess:
             if self.on_tick is not None:  # e.g. the systemd watchdog (companion.deploy)
                 self.on_tick()
             self.flush_buffered()
+            self._follow_fleet_file()
             if flight is not None:
                 self._check_autopilot(flight)
             if flight is not None and self.member is not None and self.cfg.base_station:

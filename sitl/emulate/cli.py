@@ -9,6 +9,7 @@ from typing import Any
 from companion.sd import CAMERAS, DETECTORS
 from missions.cliutil import any_int, finite_float, number, positive_int
 from missions.errors import InputError
+from sitl.emulate.failsafe_report import failsafe_lines
 from sitl.emulate.fault_run import emulation_heartbeat_s
 from sitl.emulate.run import FLEETS, EmulateConfig, run_emulation
 from sitl.evacuate.bench import parse_share
@@ -257,7 +258,7 @@ def headline(report: dict[str, Any]) -> str:
         f"\n{f['kind']} {f['drone']} @ {f['at_s']} s: detected after {f['detected_after_s']} s, "
         f"reassigned {f['reassigned']} in {f['rebalance_ms']} ms, lost {f['lost']}"
         for f in report.get("failures", [])
-    )
+    ) + failsafe_lines(report)
     drain = report.get("drain")
     drained = (
         ""

@@ -37,6 +37,7 @@ from typing import Any
 
 from missions.clock import Clock
 from missions.perimeter import Perimeter
+from sitl.emulate.failsafe_report import failsafe_events
 from sitl.emulate.report import _events, _open_store, summary
 from sitl.fault_schedule import FaultSchedule, schedule_faults
 from sitl.fault_spec import FaultSpec
@@ -290,6 +291,22 @@ class FaultRun:
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(fleet))
         tmp.replace(path)
+
+    def add_sd(self, sd: str, target: str) -> list[Path]:
+        """A spare started mid-run joins every CD's (and the base station's) fleet file, routed
+        from each, so the CDs beat it and a later loss of it is detected."""
+        done = []
+        for path in [*sorted((self.out / "status").glob("fleet-*.json")), self.out / "fleet.json"]:
+            if not path.exists():
+                continue
+            cd = "bs" if path.name == "fleet.json" else path.stem.removeprefix("fleet-")
+            fleet = json.loads(path.read_text())
+            fleet.setdefault("sds", {})[sd] = self.route(cd, sd, target)
+            tmp = path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(fleet))
+            tmp.replace(path)
+            done.append(path)
+        return done
 
     # ------------------------------------------------------------------ the faults
     def start(
@@ -574,6 +591,13 @@ class FaultRun:
         }
         figures = self._figures(out)
         report["failures"] = entries
+        report["failsafes"] = failsafe_events(
+            out=out,
+            causes={} if self.responder is None else dict(self.responder.causes),
+            fired=fired,
+            recoveries=recoveries,
+            t0_s=self.schedule.t0_s,
+        )
         report["failover"] = failover
         report.setdefault("figures", [])
         report["figures"] = [*report["figures"], *figures]

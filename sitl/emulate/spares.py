@@ -291,7 +291,9 @@ def start_spare_run(
         ports = json.loads(wait_file(emu.out / "status" / f"{name}.port", [proc], 180))
         sd_procs.append(name)
         fr.sd_status_files.append(emu.out / "status" / f"{name}.json")
-        return f"127.0.0.1:{ports[sd]}"
+        target = f"127.0.0.1:{ports[sd]}"
+        fr.add_sd(sd, target)  # the CDs beat the spare from now on
+        return target
 
     return SpareRun(
         spares=spares,
