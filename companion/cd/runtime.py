@@ -30,7 +30,7 @@ from companion.escape.modes import request_mode
 from companion.escape.route import EscapePlanner, SafeZone
 from companion.fleet.election import Role
 from companion.fleet.heartbeat import HeartbeatConfig
-from companion.fleet.runtime import FleetMember
+from companion.fleet.runtime import FleetFileFollower, FleetMember
 from companion.store.base import RequestStore
 from companion.store.buffered import BufferedStore
 from missions.clock import Clock, SystemClock
@@ -179,7 +179,7 @@ class CoordinatorProcess:
         self.member: Any = None  # companion.fleet.runtime.FleetMember once joined
         self.flight: Any = None  # its own autopilot link, once flying (live health reads it)
         self.left: Any = None  # companion.fleet.failsafe.FleetLeave once its autopilot took over
-        self._fleet_mtime_ns = 0
+        self._follower: FleetFileFollower | None = None
         self._refusing: str | None = None
         self.on_tick: Callable[[], None] | None = None  # called once per main-loop turn
 
@@ -323,7 +323,7 @@ class CoordinatorProcess:
         while not path.exists():
             if self._stop.wait(0.2):
                 return
-        self._fleet_mtime_ns = path.stat().st_mtime_ns
+        follower_mtime_ns = path.stat().st_mtime_ns
         fleet = json.loads(path.read_text())
         member = FleetMember.build(
             cd_id=self.cfg.c_id,
@@ -344,6 +344,8 @@ class CoordinatorProcess:
             or ("the fleet declared it lost" if member.node.role is Role.EVICTED else None)
         )
         self.member = member.start()
+        # The file as read above: a later rewrite (a spare's SD added) is followed.
+        self._follower = FleetFileFollower(path=path, member=member, mtime_ns=follower_mtime_ns)
         log.info(
             "%s joined the fleet: %d CDs, %d SDs",
             self.cfg.c_id,
@@ -353,19 +355,9 @@ class CoordinatorProcess:
 
     def _follow_fleet_file(self) -> list[str]:
         """Beat the SDs a rewritten fleet file adds (a spare started mid-run); returns them."""
-        if self.member is None or not self.cfg.fleet_file:
+        if self._follower is None:
             return []
-        path = Path(self.cfg.fleet_file)
-        try:
-            mtime = path.stat().st_mtime_ns
-            if mtime == self._fleet_mtime_ns:
-                return []
-            fleet = json.loads(path.read_text())
-        except (OSError, ValueError) as exc:  # half-written or gone: read it next turn
-            log.debug("%s: fleet file %s: %s", self.cfg.c_id, path, exc)
-            return []
-        self._fleet_mtime_ns = mtime
-        new: list[str] = self.member.watch_sds(fleet.get("sds") or {})
+        new: list[str] = self._follower.poll()
         if new:
             self.events.write("sds_joined", c_id=self.cfg.c_id, sds=new)
         return new

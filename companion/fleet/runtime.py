@@ -17,9 +17,12 @@ and the hover-point replan start there), and to ``on_cd_lost`` / ``on_sd_lost``.
 
 from __future__ import annotations
 
+import json
+import logging
 import threading
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import grpc
@@ -41,6 +44,8 @@ from missions.clock import Clock
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import FleetTLS, make_channel
+
+log = logging.getLogger(__name__)
 
 # From this many CDs on a member beats hierarchically by default (the XL fleet's 80 do; a
 # LARGE fleet's 8 gain nothing from it).
@@ -254,3 +259,38 @@ class FleetMember:
         self.transport.close()
         if self.reporter is not None:
             self.reporter.close()
+
+
+@dataclass
+class FleetFileFollower:
+    """Beats the SDs a rewritten fleet file adds (``{"sds": {id: host:port}}``): a spare the
+    emulation starts mid-run, so a later loss of it is detected like any SD's.
+
+    Call :meth:`poll` every turn of the CD's main loop; it reads the file only when its
+    modification time changed.
+    """
+
+    path: Path
+    member: FleetMember
+    mtime_ns: int | None = None  # the version already read (None: the file as it is now)
+
+    def __post_init__(self) -> None:
+        if self.mtime_ns is None:
+            try:
+                self.mtime_ns = self.path.stat().st_mtime_ns
+            except OSError:
+                self.mtime_ns = 0
+
+    def poll(self) -> list[str]:
+        """The SD ids newly beaten (none when the file is unchanged, half-written or gone)."""
+        try:
+            mtime = self.path.stat().st_mtime_ns
+            if mtime == self.mtime_ns:
+                return []
+            fleet = json.loads(self.path.read_text())
+        except (OSError, ValueError) as exc:  # read it again next turn
+            log.debug("fleet file %s: %s", self.path, exc)
+            return []
+        self.mtime_ns = mtime
+        sds = fleet.get("sds") if isinstance(fleet, dict) else None
+        return self.member.watch_sds(sds or {})

@@ -94,6 +94,14 @@ PRESETS: dict[str, Preset] = {
             spares=1,
         ),
         Preset(
+            "FS",
+            ("battery:sd5@240", "battery:cd1@300", "drain:sd7@300=30"),
+            "small fleet: an SD's and a CD's packs fail (the autopilot's battery failsafe lands "
+            "them): each leaves the fleet at once, its work to the survivors; a third SD's pack "
+            "runs low and the spare takes over",
+            spares=1,
+        ),
+        Preset(
             "DN",
             ("datanode:1@240", "kill:client@300"),
             "an IoTDB DataNode stops at 4 min, then the client fails at 5 min: recovery from the replicas",
