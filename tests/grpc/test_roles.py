@@ -127,6 +127,21 @@ def test_base_station_calls_are_checked(certs: Path) -> None:
             assert e2.value.code() is grpc.StatusCode.PERMISSION_DENIED
             ack = stub.ReportLostDrone(pb.LostDrone(drone_id="cd1", role="cd"), timeout=5)
             assert ack.ok and svc.state.lost_drones[0].reported_by == "cd0"
+        # An SD reports itself, and only its autopilot's failsafe.
+        with make_channel(target, tls=tls(certs, "sd0")) as ch:
+            stub = pbg.BaseStationStub(ch)  # type: ignore[no-untyped-call]
+            for bad in (
+                pb.LostDrone(drone_id="sd1", role="sd", cause=pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE),
+                pb.LostDrone(drone_id="sd0", role="sd", cause=pb.LOSS_CAUSE_MISSED_HEARTBEATS),
+            ):
+                with pytest.raises(grpc.RpcError) as e3:
+                    stub.ReportLostDrone(bad, timeout=5)
+                assert e3.value.code() is grpc.StatusCode.PERMISSION_DENIED
+            ack = stub.ReportLostDrone(
+                pb.LostDrone(drone_id="sd0", role="sd", cause=pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE),
+                timeout=5,
+            )
+            assert ack.ok and svc.state.lost_drones[-1].reported_by == "sd0"
 
 
 def _roleless_cert(certs: Path, out: Path) -> FleetTLS:

@@ -45,3 +45,36 @@ def test_fence_gcs_and_ekf_failsafes_are_recognised() -> None:
         s.update(_text(text), 1.0)
         s.update(_hb(mode), 2.0)
         assert s.returning_on_its_own, text
+
+
+def test_the_companion_sees_who_took_the_drone_over() -> None:
+    from companion.mavlink.takeover import TakeoverKind, detect_takeover
+
+    armed = 0x59 | 0x80
+    flying = VehicleState()
+    flying.update(MAV.heartbeat_encode(2, 3, armed, 3, 4, 3), 1.0)  # AUTO
+    assert detect_takeover(flying, commanded_home=False) is None
+    flying.update(MAV.heartbeat_encode(2, 3, armed, 6, 4, 3), 2.0)  # RTL, no text
+    t = detect_takeover(flying, commanded_home=False)
+    assert t is not None and t.kind is TakeoverKind.MODE_CHANGE and t.t_mono_s == 2.0
+    assert detect_takeover(flying, commanded_home=True) is None  # the companion's own RTL
+    flying.update(_text("Battery 1 is critical 9.80V used 4000 mAh"), 3.0)
+    flying.update(MAV.heartbeat_encode(2, 3, armed, 9, 4, 3), 4.0)  # LAND
+    t = detect_takeover(flying, commanded_home=True)
+    assert t is not None and t.kind is TakeoverKind.FAILSAFE and t.mode == "LAND"
+    assert (
+        t.describe() == "autopilot failsafe: mode LAND (Battery 1 is critical 9.80V used 4000 mAh)"
+    )
+    # A pack that fails on the pad: nothing flies home, but the drone cannot take off.
+    pad = VehicleState()
+    pad.update(MAV.heartbeat_encode(2, 3, 0x59, 5, 3, 3), 1.0)  # LOITER, disarmed
+    assert detect_takeover(pad, commanded_home=False) is None
+    pad.update(_text("Battery 1 is critical 3.00V used 5000 mAh"), 2.0)
+    t = detect_takeover(pad, commanded_home=False)
+    assert (
+        t is not None and t.kind is TakeoverKind.GROUNDED and t.describe().endswith("on the ground")
+    )
+    # Booting into RTL (never flown by the companion) is no takeover.
+    boot = VehicleState()
+    boot.update(MAV.heartbeat_encode(2, 3, 0x59, 6, 3, 3), 1.0)
+    assert detect_takeover(boot, commanded_home=False) is None
