@@ -180,6 +180,7 @@ class CoordinatorProcess:
         self.flight: Any = None  # its own autopilot link, once flying (live health reads it)
         self.left: Any = None  # companion.fleet.failsafe.FleetLeave once its autopilot took over
         self._follower: FleetFileFollower | None = None
+        self.takeover: dict[str, Any] | None = None  # what the autopilot did, once it took over
         self._refusing: str | None = None
         self.on_tick: Callable[[], None] | None = None  # called once per main-loop turn
 
@@ -204,6 +205,7 @@ class CoordinatorProcess:
             "fleet_errors": [] if self.member is None else self.member.runner.errors[-5:],
             "recoveries": self._recoveries(),
             "left_fleet": None if self.left is None else self.left.summary(),
+            "takeover": self.takeover,
         }
 
     def _recoveries(self) -> list[dict[str, Any]]:
@@ -372,6 +374,7 @@ class CoordinatorProcess:
         from companion.fleet.failsafe import FleetLeave, leave_fleet
 
         reason = t.describe()
+        self.takeover = {"kind": t.kind.value, "mode": t.mode, "text": t.text, "armed": t.armed}
         self.events.write(
             "autopilot_takeover", c_id=self.cfg.c_id, takeover=t.kind.value, reason=reason
         )

@@ -19,7 +19,7 @@ AUTOPILOT_FAILSAFE = "autopilot failsafe"  # groundstation.replan.responder.CAUS
 
 
 def _statuses(out: Path) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str, Any]]]:
-    """(SD -> its ``takeover``, CD -> its ``left_fleet``) from the status files."""
+    """(drone -> its ``takeover``, CD -> its ``left_fleet``) from the status files."""
     sds: dict[str, dict[str, Any]] = {}
     cds: dict[str, dict[str, Any]] = {}
     for p in sorted((out / "status").glob("*.json")):
@@ -32,6 +32,8 @@ def _statuses(out: Path) -> tuple[dict[str, dict[str, Any]], dict[str, dict[str,
                     sds[sd] = s["takeover"]
             if st.get("left_fleet"):
                 cds[str(st.get("c_id"))] = st["left_fleet"]
+            if st.get("takeover") and st.get("c_id"):  # a CD's own autopilot
+                sds[str(st["c_id"])] = st["takeover"]
     return sds, cds
 
 

@@ -150,6 +150,7 @@ class FaultRun:
         self._lock = threading.Lock()
         self._early: list[Any] = []
         self.finished: Callable[[str], bool] = lambda drone: False
+        self.sd_proc: dict[str, str] = {}  # SD -> its process name (a spare's once started)
 
     # ------------------------------------------------------------------ the base station
     def start_base_station(self, *, log_path: Path, fallback: Any = None) -> str:

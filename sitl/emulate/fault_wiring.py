@@ -71,7 +71,7 @@ class FaultWiring(DirectWiring):
             (out / "fleet.json").write_text(json.dumps(fleet))
 
     def start(self, emu: Emulation, prep: Prepared, fleet: LaunchedFleet, *, t0_s: float) -> None:
-        sd_proc = fleet.sd_process_of()
+        sd_proc = self.run.sd_proc = fleet.sd_process_of()  # spares are added as they start
         self.run.finished = lambda d: (
             d in sd_proc and (emu.sds_stopping or emu.procs[sd_proc[d]].poll() is not None)
         )

@@ -290,6 +290,7 @@ def start_spare_run(
         proc = emu.spawn(name, cli_args(*run_args(files)))
         ports = json.loads(wait_file(emu.out / "status" / f"{name}.port", [proc], 180))
         sd_procs.append(name)
+        fr.sd_proc[sd] = name  # its silence at the run's end is no loss
         fr.sd_status_files.append(emu.out / "status" / f"{name}.json")
         target = f"127.0.0.1:{ports[sd]}"
         fr.add_sd(sd, target)  # the CDs beat the spare from now on

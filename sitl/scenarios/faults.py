@@ -95,10 +95,10 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "FS",
-            ("battery:sd5@240", "battery:cd1@300", "drain:sd7@300=30"),
-            "small fleet: an SD's and a CD's packs fail (the autopilot's battery failsafe lands "
-            "them): each leaves the fleet at once, its work to the survivors; a third SD's pack "
-            "runs low and the spare takes over",
+            ("battery:sd5@240", "battery:client@300", "drain:sd7@300=30"),
+            "small fleet: an SD's and the heartbeat client's packs fail (the autopilot's battery "
+            "failsafe lands them): each leaves the fleet at once, its work to the survivors; a "
+            "third SD's pack runs low and the spare takes over (and joins the CDs' heartbeats)",
             spares=1,
         ),
         Preset(
