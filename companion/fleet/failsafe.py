@@ -10,8 +10,8 @@ beats while the vehicle flies home. :func:`leave_fleet` instead
    each new owner); as a server, the client does that same move on its next beat;
 3. leaves the heartbeat view (:meth:`CoordinatorNode.leave`): it stops beating, and answers
    every beat with ``leaving``, which the client counts as lost now, not after the window;
-4. tells the base station itself (``ReportLostDrone``, cause ``AUTOPILOT_FAILSAFE``) so the
-   hover points are re-planned without waiting for the client's report.
+4. tells the base station itself first (``ReportLostDrone``, cause ``AUTOPILOT_FAILSAFE``),
+   so the hover points are re-planned without waiting for the move or the client's report.
 
 A client that leaves leaves no client behind: the servers elect one after ``timeout_s`` as
 for any lost client, and it finds nothing left to move.
@@ -53,6 +53,10 @@ class FleetLeave:
             "was_client": self.was_client,
             "t_s": round(self.t_s, 3),
             "moved_by_itself": None if self.moved is None else self.moved.reassigned,
+            "moved_to": {}
+            if self.moved is None
+            else {cd: len(ids) for cd, ids in sorted(self.moved.moved.items())},
+            "rebalance_ms": None if self.moved is None else round(self.moved.rebalance_ms, 1),
             "reported": self.reported,
             "error": self.error,
         }
@@ -87,21 +91,6 @@ def leave_fleet(
         survivors = {m: node.loads_m.get(m, 0.0) for m in node.members if m != node.cd_id}
         epoch = node.next_epoch() if was_client else 0
         node.leave(reason)
-    if was_client and survivors:
-        try:
-            with member.recovery._lock:
-                moved = recover_lost_cd(
-                    store=member.recovery.store,
-                    lost_cd=node.cd_id,
-                    survivors_loads_m=survivors,
-                    epoch=epoch,
-                    clock=clock,
-                    detected_at_s=t_s,
-                    method=member.recovery.method,
-                    notify=member.recovery.notify,
-                )
-        except FleetError as exc:  # superseded: a newer client moved them already
-            error = str(exc)
     reported = False
     if base_station is not None:
         try:
@@ -119,6 +108,21 @@ def leave_fleet(
             reported = True
         except grpc.RpcError as exc:
             log.warning("%s: base station did not take the leave report: %s", node.cd_id, exc)
+    if was_client and survivors:
+        try:
+            with member.recovery._lock:
+                moved = recover_lost_cd(
+                    store=member.recovery.store,
+                    lost_cd=node.cd_id,
+                    survivors_loads_m=survivors,
+                    epoch=epoch,
+                    clock=clock,
+                    detected_at_s=t_s,
+                    method=member.recovery.method,
+                    notify=member.recovery.notify,
+                )
+        except FleetError as exc:  # superseded: a newer client moved them already
+            error = str(exc)
     log.warning(
         "%s left the fleet (%s)%s",
         node.cd_id,

@@ -77,8 +77,13 @@ def failsafe_events(
         lf = left.get(drone)
         if lf is not None:
             moves = [r for r in recoveries if r.get("lost_cd") == drone]
-            row["requests_moved"] = sum(int(r.get("reassigned", 0)) for r in moves)
-            row["moved_by"] = sorted({str(r.get("by")) for r in moves if r.get("reassigned")})
+            itself = int(lf.get("moved_by_itself") or 0)  # a client moves its own at once
+            row["requests_moved"] = itself + sum(int(r.get("reassigned", 0)) for r in moves)
+            row["moved_by"] = sorted(
+                {str(r.get("by")) for r in moves if r.get("reassigned")}
+                | ({drone} if itself else set())
+            )
+            row["moved_to"] = lf.get("moved_to") or {}
             row["was_client"] = lf.get("was_client")
         rows.append(row)
     return rows
@@ -88,8 +93,10 @@ def failsafe_lines(report: Mapping[str, Any]) -> str:
     """The headline's lines, one per failsafe."""
     out = []
     for f in report.get("failsafes") or []:
+        to = ", ".join(f"{k} {v}" for k, v in (f.get("moved_to") or {}).items())
         moved = (
-            f", {f['requests_moved']} requests moved to {', '.join(f['moved_by']) or '-'}"
+            f", {f['requests_moved']} requests moved by {', '.join(f['moved_by']) or '-'}"
+            + (f" to {to}" if to else "")
             if "requests_moved" in f
             else ""
         )

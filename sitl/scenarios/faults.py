@@ -95,8 +95,9 @@ PRESETS: dict[str, Preset] = {
         ),
         Preset(
             "FS",
-            ("battery:sd5@240", "battery:client@300", "drain:sd7@300=30"),
-            "small fleet: an SD's and the heartbeat client's packs fail (the autopilot's battery "
+            ("battery:sd2@5", "battery:sd5@240", "battery:client@300", "drain:sd7@300=30"),
+            "small fleet: sd2's pack fails before it takes off (reported, its waypoints go to "
+            "the others); an SD's and the heartbeat client's packs fail in flight (the autopilot's battery "
             "failsafe lands them): each leaves the fleet at once, its work to the survivors; a "
             "third SD's pack runs low and the spare takes over (and joins the CDs' heartbeats)",
             spares=1,
