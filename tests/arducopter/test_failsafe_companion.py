@@ -11,11 +11,12 @@ act on the drone's own report.
 from __future__ import annotations
 
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator
 from pathlib import Path
 
 import grpc
 import pytest
+from replan_helpers import Recorder
 
 from companion.mavlink.flight import MavlinkFlight, scaled_link
 from companion.mavlink.takeover import TakeoverKind
@@ -26,7 +27,6 @@ from groundstation.replan import LossResponder, SdReplan, survey_waypoints
 from missions.clock import SystemClock
 from missions.fires import load_fire
 from missions.geodesy import destination_deg
-from missions.items import MissionItem
 from missions.plan_items import sd_mission_items
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import bind, make_server
@@ -37,17 +37,6 @@ HOME = (39.7596, -121.6219)
 IMAGES = Path(__file__).resolve().parents[2] / "sitl/emulate/images"
 SPEEDUP = 10.0
 PARAMS = {"BATT_LOW_VOLT": 11.0, "BATT_LOW_TIMER": 3, "BATT_FS_LOW_ACT": 2, "RTL_ALT": 1500}
-
-
-class Recorder:
-    def __init__(self) -> None:
-        self.missions: dict[str, list[MissionItem]] = {}
-
-    async def upload_and_start(self, drone_id: str, items: Sequence[MissionItem]) -> None:
-        self.missions[drone_id] = list(items)
-
-    async def goto(self, drone_id: str, *, lat_deg: float, lon_deg: float, alt_m: float) -> None:
-        pass
 
 
 @pytest.fixture

@@ -13,12 +13,12 @@ import asyncio
 import random
 import threading
 import time
-from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import grpc
 import pytest
+from replan_helpers import Recorder
 from sd_helpers import IMAGES, PERSON, dead_target
 
 from companion.cd.coordinator import Coordinator
@@ -41,7 +41,6 @@ from groundstation.replan import LossResponder, SdReplan, survey_waypoints
 from missions.clock import SystemClock
 from missions.fires import load_fire
 from missions.geodesy import destination_deg
-from missions.items import MissionItem
 from missions.plan_items import cd_mission_items, sd_mission_items
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import bind, make_channel, make_server
@@ -51,20 +50,6 @@ HOME = PERSON
 SPEEDUP = 5.0
 CFG = HeartbeatConfig(interval_s=5.0, miss_count=3)  # fleet s: timeout 15 s
 CDS = ("cd0", "cd1", "cd2")
-
-
-class Recorder:
-    """The base station's mission sink and mover (the survivors have no vehicle here)."""
-
-    def __init__(self) -> None:
-        self.missions: dict[str, list[MissionItem]] = {}
-        self.moves: dict[str, tuple[float, float]] = {}
-
-    async def upload_and_start(self, drone_id: str, items: Sequence[MissionItem]) -> None:
-        self.missions[drone_id] = list(items)
-
-    async def goto(self, drone_id: str, *, lat_deg: float, lon_deg: float, alt_m: float) -> None:
-        self.moves[drone_id] = (lat_deg, lon_deg)
 
 
 def circle(radius_m: float, n: int = 12) -> list[tuple[float, float]]:
