@@ -146,7 +146,7 @@ def test_a_battery_failsafe_hands_the_sd_and_cd_work_to_the_survivors(
                     if cd == "cd0"
                     else FleetHeartbeatServicer(members[cd].node)
                 )
-                pbg.add_CoordinatorServicer_to_server(svc, cd_srv[cd])  # type: ignore[no-untyped-call]
+                pbg.add_CoordinatorServicer_to_server(svc, cd_srv[cd])
                 cd_srv[cd].start()
                 servers.append(cd_srv[cd])
             cd0.start(tracker=False)
