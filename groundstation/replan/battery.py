@@ -69,6 +69,7 @@ class SpareHandoff:
     reserve_at_s: float
     takes_over: str  # "hover point and requests" or "unflown waypoints"
     waypoints: tuple[LatLon, ...] = ()
+    send_home: bool = True  # False: its autopilot already flies it home (a failsafe)
 
 
 @dataclass(frozen=True)

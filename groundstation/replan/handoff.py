@@ -143,8 +143,9 @@ class HandoffExecutor:
             self._event("spare_flying", d.spare, replaces=d.old, waypoints=len(d.waypoints))
         else:
             self._cd_handoff(d)
-        with self._lock:
-            self._homeward.append((d.arrives_at_s, d.old, d.role))
+        if d.send_home:  # a failsafe's autopilot is flying it home (or down) already
+            with self._lock:
+                self._homeward.append((d.arrives_at_s, d.old, d.role))
 
     def _cd_handoff(self, d: SpareHandoff) -> None:
         point = self.hover.get(d.old)

@@ -95,6 +95,23 @@ class LossResponder:
         loss like any other, reported by the drone itself before any heartbeat timeout)."""
         self._q.put((drone_id, role, self.clock.monotonic(), cause, reason))
 
+    def handed_over(self, *, drone_id: str, role: str, cause: str, reason: str, did: str) -> None:
+        """A loss someone else handles (a spare took the work): record it, plan nothing, and
+        leave the drone out of every later re-partition."""
+        now = self.clock.monotonic()
+        self.lost.add(drone_id)
+        self.causes.setdefault(
+            drone_id,
+            {
+                "role": role,
+                "cause": cause,
+                "reason": reason,
+                "reported_s": now,
+                "done_s": now,
+                "did": did,
+            },
+        )
+
     def perimeter_changed(self, version: Perimeter) -> None:
         """A new perimeter version: re-plan the SDs over its unsurveyed part (queued)."""
         self._versions.append(version)

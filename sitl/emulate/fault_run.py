@@ -151,6 +151,8 @@ class FaultRun:
         self._early: list[Any] = []
         self.finished: Callable[[str], bool] = lambda drone: False
         self.sd_proc: dict[str, str] = {}  # SD -> its process name (a spare's once started)
+        # A spare pool's hook (sitl.emulate.spares): a failsafe'd SD replaced -> the spare's id.
+        self.replace_failsafe: Callable[[str, str], str | None] | None = None
 
     # ------------------------------------------------------------------ the base station
     def start_base_station(self, *, log_path: Path, fallback: Any = None) -> str:
@@ -264,6 +266,21 @@ class FaultRun:
             self.schedule.record_detection(
                 drone, detected_at_mono_s=self.detections[drone].t_mono_s
             )
+        # deferred: the proto module is loaded by the base station anyway, not at import
+        from missions.proto import aeroresq_pb2 as pb
+
+        failsafe = int(getattr(msg, "cause", 0)) == pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE
+        if failsafe and responder is not None and self.replace_failsafe is not None:
+            spare = self.replace_failsafe(drone, role)  # with a spare pool: replaced like a handoff
+            if spare is not None:
+                responder.handed_over(
+                    drone_id=drone,
+                    role=role,
+                    cause="autopilot failsafe",
+                    reason=str(msg.reason),
+                    did=f"replaced by spare {spare} (its unflown waypoints)",
+                )
+                return
         if responder is not None:
             responder(msg)
 
@@ -292,22 +309,6 @@ class FaultRun:
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(fleet))
         tmp.replace(path)
-
-    def add_sd(self, sd: str, target: str) -> list[Path]:
-        """A spare started mid-run joins every CD's (and the base station's) fleet file, routed
-        from each, so the CDs beat it and a later loss of it is detected."""
-        done = []
-        for path in [*sorted((self.out / "status").glob("fleet-*.json")), self.out / "fleet.json"]:
-            if not path.exists():
-                continue
-            cd = "bs" if path.name == "fleet.json" else path.stem.removeprefix("fleet-")
-            fleet = json.loads(path.read_text())
-            fleet.setdefault("sds", {})[sd] = self.route(cd, sd, target)
-            tmp = path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(fleet))
-            tmp.replace(path)
-            done.append(path)
-        return done
 
     # ------------------------------------------------------------------ the faults
     def start(

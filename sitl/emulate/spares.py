@@ -121,6 +121,8 @@ class SpareRun:
         )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="spare-pool", daemon=True)
+        self._lock = threading.Lock()
+        self._replacing: list[SpareHandoff] = []  # failsafe replacements, carried out by tick()
 
     def start(self) -> SpareRun:
         self._thread.start()
@@ -169,6 +171,39 @@ class SpareRun:
         if f is not None:
             f.recovered_by = recovered_by
 
+    def replace_failsafe(self, drone: str, role: str) -> str | None:
+        """An SD whose autopilot took over: a ready spare takes its unflown waypoints, as in a
+        battery handoff (launched on the pool's thread); returns the spare, None if there is
+        no spare or nothing left to fly (the loss responder re-partitions then)."""
+        r = self.fr.responder
+        if role != "sd" or drone in self.handed_off or r is None or drone not in r.missions:
+            return None
+        st = self.read().get(drone, {})
+        seq = st.get("mission_seq")
+        waypoints = unflown(r.missions[drone], int(seq) if seq else None)
+        now = self.clock.monotonic()
+        if not waypoints:
+            return None
+        spare = self.watch.pool.take(now_s=now)
+        if spare is None:
+            return None
+        d = SpareHandoff(
+            old=drone,
+            spare=spare,
+            role=Role.SD,
+            decided_at_s=now,
+            arrives_at_s=now,
+            reserve_at_s=now,
+            takes_over="unflown waypoints",
+            waypoints=tuple(waypoints),
+            send_home=False,
+        )
+        self.watch.decided[drone] = d
+        self.fr.handed_off.add(drone)  # the spare's from now on: not a loss to re-plan
+        with self._lock:
+            self._replacing.append(d)
+        return spare
+
     # ------------------------------------------------------------------ the watch
     def _failed(self) -> set[str]:
         """Drones lost or with a failed pack: the loss responder's, not a handoff."""
@@ -209,7 +244,10 @@ class SpareRun:
             if sd in missions:
                 seq = s.get("mission_seq")
                 rest[sd] = unflown(missions[sd], int(seq) if seq else None)
-        decisions = self.watch.decide(now_s=now, unflown=rest)
+        with self._lock:
+            decisions: list[Any] = [*self._replacing]
+            self._replacing.clear()
+        decisions += self.watch.decide(now_s=now, unflown=rest)
         for d in decisions:
             if isinstance(d, SpareHandoff):
                 self.fr.handed_off.add(d.old)  # from now on the spare's: not a loss to replan
@@ -244,6 +282,26 @@ class SpareRun:
             ],
             "errors": list(self.executor.errors),
         }
+
+
+def join_fleet_files(
+    *, out: Path, sd: str, target: str, route: Callable[[str, str, str], str]
+) -> list[Path]:
+    """A spare started mid-run joins every CD's (and the base station's) fleet file, routed
+    from each (``route(src, dst, target)``), so the CDs beat it and a later loss of it is
+    detected (``companion.fleet.runtime.FleetFileFollower`` reads the rewrite)."""
+    done = []
+    for path in [*sorted((out / "status").glob("fleet-*.json")), out / "fleet.json"]:
+        if not path.exists():
+            continue
+        cd = "bs" if path.name == "fleet.json" else path.stem.removeprefix("fleet-")
+        fleet = json.loads(path.read_text())
+        fleet.setdefault("sds", {})[sd] = route(cd, sd, target)
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(fleet))
+        tmp.replace(path)
+        done.append(path)
+    return done
 
 
 def pad_latlon(plan: Any) -> LatLon:
@@ -293,10 +351,10 @@ def start_spare_run(
         fr.sd_proc[sd] = name  # its silence at the run's end is no loss
         fr.sd_status_files.append(emu.out / "status" / f"{name}.json")
         target = f"127.0.0.1:{ports[sd]}"
-        fr.add_sd(sd, target)  # the CDs beat the spare from now on
+        join_fleet_files(out=emu.out, sd=sd, target=target, route=fr.route)  # the CDs beat it
         return target
 
-    return SpareRun(
+    run = SpareRun(
         spares=spares,
         start_spare=start_spare,
         status_files=fr.sd_status_files,
@@ -307,4 +365,6 @@ def start_spare_run(
         out=emu.out,
         t0_s=t0_s,
         sd_speed_mps=cfg.sd_speed_mps,
-    ).start()
+    )
+    fr.replace_failsafe = run.replace_failsafe  # a failsafe'd SD gets a spare while one is ready
+    return run.start()

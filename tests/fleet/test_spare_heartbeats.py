@@ -1,6 +1,6 @@
 """A spare started mid-run joins the CDs' heartbeat list, so a later loss of it is detected.
 
-Real parts: the emulation's fleet file rewrite (``FaultRun.add_sd``), a CD's fleet layer
+Real parts: the emulation's fleet file rewrite (``sitl.emulate.spares.join_fleet_files``), a CD's fleet layer
 (``FleetMember`` with ``FleetFileFollower``, as ``companion.cd.runtime`` runs it) beating over
 gRPC, and the BaseStation service that receives the loss report.
 """
@@ -23,6 +23,7 @@ from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import bind, make_server
 from sitl.emulate.fault_run import FaultRun
+from sitl.emulate.spares import join_fleet_files
 
 
 class Drone(pbg.ServiceDroneServicer):
@@ -74,7 +75,7 @@ def test_a_spare_started_mid_run_is_beaten_and_its_loss_detected(tmp_path: Path)
         assert follower.poll() == []  # unchanged
         spare, t_spare = serve_sd("sd10")
         time.sleep(0.01)  # a new mtime, even on a coarse file system clock
-        assert fr.add_sd("sd10", t_spare) == [path]
+        assert join_fleet_files(out=tmp_path, sd="sd10", target=t_spare, route=fr.route) == [path]
         assert follower.poll() == ["sd10"]
         t_end = time.monotonic() + 5
         while "sd10" not in member.sd_monitor.watched and time.monotonic() < t_end:
