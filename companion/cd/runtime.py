@@ -215,6 +215,8 @@ class CoordinatorProcess:
         done = [
             rec.reassignment for rec in self.member.recovery.records if rec.reassignment is not None
         ]
+        if self.left is not None and self.left.moved is not None:
+            done.append(self.left.moved)  # its own requests, moved as it left (the client)
         return [
             {**r.summary(), "r_ids": sorted(x for ids in r.moved.values() for x in ids)}
             for r in [*done, *self.member.recovery.sweeps]

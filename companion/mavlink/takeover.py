@@ -49,7 +49,8 @@ class AutopilotTakeover:
         what = f"{self.kind.value}: mode {self.mode or '?'}"
         if self.text:
             what += f" ({self.text})"
-        return what + ("" if self.armed else ", on the ground")
+        on_ground = not self.armed and self.kind is not TakeoverKind.GROUNDED
+        return what + (", on the ground" if on_ground else "")
 
 
 def _entered_s(state: VehicleState) -> tuple[float, str | None]:

@@ -76,13 +76,10 @@ def failsafe_events(
             row["mode"], row["text"], row["armed"] = tk.get("mode"), tk.get("text"), tk.get("armed")
         lf = left.get(drone)
         if lf is not None:
+            # A client that leaves moves its own at once (listed in its own recoveries).
             moves = [r for r in recoveries if r.get("lost_cd") == drone]
-            itself = int(lf.get("moved_by_itself") or 0)  # a client moves its own at once
-            row["requests_moved"] = itself + sum(int(r.get("reassigned", 0)) for r in moves)
-            row["moved_by"] = sorted(
-                {str(r.get("by")) for r in moves if r.get("reassigned")}
-                | ({drone} if itself else set())
-            )
+            row["requests_moved"] = sum(int(r.get("reassigned", 0)) for r in moves)
+            row["moved_by"] = sorted({str(r.get("by")) for r in moves if r.get("reassigned")})
             row["moved_to"] = lf.get("moved_to") or {}
             row["was_client"] = lf.get("was_client")
         rows.append(row)

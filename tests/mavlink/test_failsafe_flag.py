@@ -71,8 +71,9 @@ def test_the_companion_sees_who_took_the_drone_over() -> None:
     assert detect_takeover(pad, commanded_home=False) is None
     pad.update(_text("Battery 1 is critical 3.00V used 5000 mAh"), 2.0)
     t = detect_takeover(pad, commanded_home=False)
-    assert (
-        t is not None and t.kind is TakeoverKind.GROUNDED and t.describe().endswith("on the ground")
+    assert t is not None and t.kind is TakeoverKind.GROUNDED
+    assert t.describe() == (
+        "failsafe on the ground: mode LOITER (Battery 1 is critical 3.00V used 5000 mAh)"
     )
     # Booting into RTL (never flown by the companion) is no takeover.
     boot = VehicleState()
