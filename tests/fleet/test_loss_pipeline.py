@@ -5,11 +5,11 @@ from __future__ import annotations
 
 import time
 from collections import Counter
-from collections.abc import Sequence
 from pathlib import Path
 
 import grpc
 import pytest
+from replan_helpers import Recorder
 
 from companion.fleet.heartbeat import HeartbeatConfig
 from companion.fleet.membership import CdLoss
@@ -21,7 +21,6 @@ from groundstation.planning.planner import plan_fleet
 from groundstation.replan import LossResponder, SdReplan, survey_waypoints
 from missions.clock import SystemClock
 from missions.fires import load_fire
-from missions.items import MissionItem
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import bind, make_server
@@ -42,18 +41,6 @@ class DroneStub(pbg.ServiceDroneServicer):
             mission_seq=self.seq,
             position=pb.LatLon(lat_deg=self.pos[0], lon_deg=self.pos[1]),
         )
-
-
-class Recorder:
-    def __init__(self) -> None:
-        self.missions: dict[str, list[MissionItem]] = {}
-        self.moves: dict[str, tuple[float, float]] = {}
-
-    async def upload_and_start(self, drone_id: str, items: Sequence[MissionItem]) -> None:
-        self.missions[drone_id] = list(items)
-
-    async def goto(self, drone_id: str, *, lat_deg: float, lon_deg: float, alt_m: float) -> None:
-        self.moves[drone_id] = (lat_deg, lon_deg)
 
 
 @pytest.fixture(scope="module")
