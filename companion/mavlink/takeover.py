@@ -9,8 +9,9 @@ what the fleet gave it, so the fleet must treat it as leaving (docs/resilience.m
 * ``FAILSAFE``: a failsafe announced and the vehicle in a homeward mode;
 * ``MODE_CHANGE``: a homeward mode entered from a flying one while the companion never
   commanded one (an operator's RC switch, a base-station RTL over its own link);
-* ``GROUNDED``: a battery failsafe while disarmed: the pack cannot fly (arming is refused),
-  so the drone's work must go elsewhere although nothing flies home.
+* ``GROUNDED``: a battery failsafe while disarmed (the STATUSTEXT, or ``BATTERY_STATUS``
+  charge state CRITICAL / EMERGENCY / FAILED / UNHEALTHY): the pack cannot fly (arming is
+  refused), so the drone's work must go elsewhere although nothing flies home.
 
 A mission's own RTL item keeps ArduCopter in AUTO, so finishing a mission is no takeover.
 """
@@ -23,6 +24,10 @@ from dataclasses import dataclass
 from missions.mavlink.telemetry import VehicleState
 
 HOME_MODES = ("RTL", "LAND", "SMART_RTL")
+# MAV_BATTERY_CHARGE_STATE: CRITICAL, EMERGENCY, FAILED, UNHEALTHY. BATTERY_STATUS repeats it
+# every second, so a pack failure is seen even when its one-shot STATUSTEXT was missed (a
+# companion that connected after it, a lost packet).
+BAD_CHARGE = {3: "CRITICAL", 4: "EMERGENCY", 5: "FAILED", 6: "UNHEALTHY"}
 # Modes the companion flies in (or a pilot holds position in): leaving one of them for a
 # homeward mode without a command from here is the autopilot's (or someone else's) decision.
 FLYING_MODES = ("AUTO", "GUIDED", "LOITER", "POSHOLD", "ALT_HOLD", "BRAKE")
@@ -69,14 +74,18 @@ def detect_takeover(state: VehicleState, *, commanded_home: bool) -> AutopilotTa
     then a homeward mode is its own doing unless a failsafe was announced.
     """
     fs = state.failsafe
+    b = state.battery
+    bad = BAD_CHARGE.get(b.charge_state) if b is not None else None
+    text = fs.text if fs is not None else (f"battery {bad}" if bad else None)
+    seen_s = fs.t_mono_s if fs is not None else (b.t_mono_s if b is not None else 0.0)
     if state.mode in HOME_MODES:
         t_s, before = _entered_s(state)
-        if fs is not None:
+        if text is not None:
             return AutopilotTakeover(
                 kind=TakeoverKind.FAILSAFE,
                 mode=state.mode,
-                text=fs.text,
-                t_mono_s=max(t_s, fs.t_mono_s),
+                text=text,
+                t_mono_s=max(t_s, seen_s),
                 armed=state.armed,
             )
         if not commanded_home and before in FLYING_MODES:
@@ -88,12 +97,13 @@ def detect_takeover(state: VehicleState, *, commanded_home: bool) -> AutopilotTa
                 armed=state.armed,
             )
         return None
-    if fs is not None and not state.armed and "battery" in fs.text.lower():
+    battery_text = text if (bad or (fs is not None and "battery" in fs.text.lower())) else None
+    if battery_text is not None and not state.armed:
         return AutopilotTakeover(
             kind=TakeoverKind.GROUNDED,
             mode=state.mode,
-            text=fs.text,
-            t_mono_s=fs.t_mono_s,
+            text=battery_text,
+            t_mono_s=seen_s,
             armed=False,
         )
     return None

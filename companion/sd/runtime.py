@@ -257,6 +257,7 @@ class ServiceDroneProcess:
                 wait(self.cfg.mission_timeout_s)
             except Exception as exc:
                 log.error("%s: cannot fly: %s", sd_id, exc)
+                drone.check_autopilot()  # a failed pack refuses arming: say so before leaving
                 return
         drone.run(duration_s=self.cfg.duration_s)
 

@@ -44,6 +44,7 @@ class Battery:
     voltage_v: float
     current_a: float | None
     remaining_pct: int | None
+    charge_state: int = 0  # BATTERY_STATUS MAV_BATTERY_CHARGE_STATE (0: not sent / undefined)
 
 
 @dataclass(frozen=True)
@@ -200,7 +201,9 @@ def _on_gpi(s: VehicleState, m: Any, t: float) -> None:
 def _on_sys_status(s: VehicleState, m: Any, t: float) -> None:
     cur = None if m.current_battery < 0 else m.current_battery / 100.0
     rem = None if m.battery_remaining < 0 else int(m.battery_remaining)
-    s.battery = Battery(t, m.voltage_battery / 1000.0, cur, rem)
+    # SYS_STATUS has no charge state: keep the last one BATTERY_STATUS gave.
+    state = s.battery.charge_state if s.battery is not None else 0
+    s.battery = Battery(t, m.voltage_battery / 1000.0, cur, rem, state)
 
 
 def _on_battery_status(s: VehicleState, m: Any, t: float) -> None:
@@ -208,7 +211,7 @@ def _on_battery_status(s: VehicleState, m: Any, t: float) -> None:
     volts = sum(cells) / 1000.0 if cells else (s.battery.voltage_v if s.battery else 0.0)
     cur = None if m.current_battery < 0 else m.current_battery / 100.0
     rem = None if m.battery_remaining < 0 else int(m.battery_remaining)
-    s.battery = Battery(t, volts, cur, rem)
+    s.battery = Battery(t, volts, cur, rem, int(getattr(m, "charge_state", 0) or 0))
 
 
 def _on_home(s: VehicleState, m: Any, t: float) -> None:

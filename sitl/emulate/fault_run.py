@@ -245,7 +245,11 @@ class FaultRun:
 
     def _on_lost(self, msg: Any) -> None:
         drone, role = str(msg.drone_id), str(msg.role)
-        if role == "sd" and drone not in self.killed and self.finished(drone):
+        # deferred: the proto module is loaded by the base station anyway, not at import
+        from missions.proto import aeroresq_pb2 as pb
+
+        failsafe = int(getattr(msg, "cause", 0)) == pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE
+        if role == "sd" and not failsafe and drone not in self.killed and self.finished(drone):
             # Its process ended the survey and exited: silence, but nothing to re-partition.
             return
         if drone in self.handed_off:  # a spare already has its unflown waypoints
@@ -266,10 +270,6 @@ class FaultRun:
             self.schedule.record_detection(
                 drone, detected_at_mono_s=self.detections[drone].t_mono_s
             )
-        # deferred: the proto module is loaded by the base station anyway, not at import
-        from missions.proto import aeroresq_pb2 as pb
-
-        failsafe = int(getattr(msg, "cause", 0)) == pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE
         if failsafe and responder is not None and self.replace_failsafe is not None:
             spare = self.replace_failsafe(drone, role)  # with a spare pool: replaced like a handoff
             if spare is not None:

@@ -79,3 +79,24 @@ def test_the_companion_sees_who_took_the_drone_over() -> None:
     boot = VehicleState()
     boot.update(MAV.heartbeat_encode(2, 3, 0x59, 6, 3, 3), 1.0)
     assert detect_takeover(boot, commanded_home=False) is None
+
+
+def test_a_failed_pack_is_seen_from_battery_status_when_the_text_was_missed() -> None:
+    from companion.mavlink.takeover import TakeoverKind, detect_takeover
+
+    def batt(charge_state: int) -> L.MAVLink_battery_status_message:
+        cells = [3000] + [65535] * 9
+        return MAV.battery_status_encode(
+            0, 0, 0, 32767, cells, 0, 5000, 0, 0, 0, charge_state, [0, 0, 0, 0], 0, 0
+        )
+
+    pad = VehicleState()
+    pad.update(MAV.heartbeat_encode(2, 3, 0x59, 0, 3, 3), 1.0)  # STABILIZE, disarmed
+    pad.update(batt(L.MAV_BATTERY_CHARGE_STATE_OK), 2.0)
+    assert detect_takeover(pad, commanded_home=False) is None
+    sys_status = MAV.sys_status_encode(0, 0, 0, 0, 3000, -1, 0, 0, 0, 0, 0, 0, 0)
+    pad.update(batt(L.MAV_BATTERY_CHARGE_STATE_FAILED), 3.0)
+    pad.update(sys_status, 3.5)  # SYS_STATUS keeps the charge state BATTERY_STATUS gave
+    t = detect_takeover(pad, commanded_home=False)
+    assert t is not None and t.kind is TakeoverKind.GROUNDED and t.text == "battery FAILED"
+    assert pad.failsafe is None  # no STATUSTEXT at all
