@@ -32,7 +32,7 @@ from companion.escape.modes import request_mode
 from companion.escape.route import EscapePlanner, SafeZone
 from companion.fleet.election import Role
 from companion.fleet.heartbeat import HeartbeatConfig
-from companion.fleet.runtime import FleetMember
+from companion.fleet.runtime import FleetFileFollower, FleetMember
 from companion.store.base import RequestStore, ZoneChangeLog
 from companion.store.buffered import BufferedStore
 from missions.clock import Clock, SystemClock
@@ -191,6 +191,10 @@ class CoordinatorProcess:
         self._stop = threading.Event()
         self.member: Any = None  # companion.fleet.runtime.FleetMember once joined
         self.flight: Any = None  # its own autopilot link, once flying (live health reads it)
+        self.left: Any = None  # companion.fleet.failsafe.FleetLeave once its autopilot took over
+        self._follower: FleetFileFollower | None = None
+        self.takeover: dict[str, Any] | None = None  # what the autopilot did, once it took over
+        self._refusing: str | None = None
         self.on_tick: Callable[[], None] | None = None  # called once per main-loop turn
 
     def status(self) -> dict[str, Any]:
@@ -213,6 +217,8 @@ class CoordinatorProcess:
             "fleet_term": None if self.member is None else self.member.node.term,
             "fleet_errors": [] if self.member is None else self.member.runner.errors[-5:],
             "recoveries": self._recoveries(),
+            "left_fleet": None if self.left is None else self.left.summary(),
+            "takeover": self.takeover,
         }
 
     def _recoveries(self) -> list[dict[str, Any]]:
@@ -222,6 +228,8 @@ class CoordinatorProcess:
         done = [
             rec.reassignment for rec in self.member.recovery.records if rec.reassignment is not None
         ]
+        if self.left is not None and self.left.moved is not None:
+            done.append(self.left.moved)  # its own requests, moved as it left (the client)
         return [
             {**r.summary(), "r_ids": sorted(x for ids in r.moved.values() for x in ids)}
             for r in [*done, *self.member.recovery.sweeps]
@@ -339,6 +347,7 @@ class CoordinatorProcess:
         while not path.exists():
             if self._stop.wait(0.2):
                 return
+        follower_mtime_ns = path.stat().st_mtime_ns
         fleet = json.loads(path.read_text())
         member = FleetMember.build(
             cd_id=self.cfg.c_id,
@@ -355,15 +364,67 @@ class CoordinatorProcess:
         member.attach(self.service)
 
         self.cd.refuse_reason = lambda: (
-            "the fleet declared it lost" if member.node.role is Role.EVICTED else None
+            self._refusing
+            or ("the fleet declared it lost" if member.node.role is Role.EVICTED else None)
         )
         self.member = member.start()
+        # The file as read above: a later rewrite (a spare's SD added) is followed.
+        self._follower = FleetFileFollower(path=path, member=member, mtime_ns=follower_mtime_ns)
         log.info(
             "%s joined the fleet: %d CDs, %d SDs",
             self.cfg.c_id,
             len(fleet["cds"]),
             len(fleet.get("sds") or {}),
         )
+
+    def _follow_fleet_file(self) -> list[str]:
+        """Beat the SDs a rewritten fleet file adds (a spare started mid-run); returns them."""
+        if self._follower is None:
+            return []
+        new: list[str] = self._follower.poll()
+        if new:
+            self.events.write("sds_joined", c_id=self.cfg.c_id, sds=new)
+        return new
+
+    def _check_autopilot(self, flight: Any) -> None:
+        """The autopilot took over (failsafe RTL/LAND): hand the requests over and leave."""
+        probe = getattr(flight, "takeover", None)
+        t = probe() if probe is not None and self.left is None else None
+        if t is None:
+            return
+        # deferred: the fleet layer is loaded by _join_fleet, only in a fleet
+        from companion.fleet.failsafe import FleetLeave, leave_fleet
+
+        reason = t.describe()
+        self.takeover = {"kind": t.kind.value, "mode": t.mode, "text": t.text, "armed": t.armed}
+        self.events.write(
+            "autopilot_takeover", c_id=self.cfg.c_id, takeover=t.kind.value, reason=reason
+        )
+
+        def refuse(why: str) -> None:
+            self._refusing = why
+            if self.cd.refuse_reason is None:
+                self.cd.refuse_reason = lambda: self._refusing
+
+        if self.member is None:  # not in a fleet (yet): only stop taking requests
+            refuse(reason)
+            self.left = FleetLeave(
+                cd_id=self.cfg.c_id,
+                reason=reason,
+                was_client=False,
+                t_s=self.clock.monotonic(),
+                moved=None,
+                reported=False,
+            )
+            return
+        self.left = leave_fleet(
+            self.member,
+            reason=reason,
+            clock=self.clock,
+            base_station=self.bs._stub if self.bs is not None else None,
+            refuse=refuse,
+        )
+        self.events.write("left_fleet", **self.left.summary())
 
     def run(self) -> int:
         flight = self._fly_to_hover() if self.cfg.mavlink_url and self.cfg.hover_latlon else None
@@ -392,6 +453,9 @@ class CoordinatorProcess:
             if self.on_tick is not None:  # e.g. the systemd watchdog (companion.deploy)
                 self.on_tick()
             self.flush_buffered()
+            self._follow_fleet_file()
+            if flight is not None:
+                self._check_autopilot(flight)
             if flight is not None and self.member is not None and self.cfg.base_station:
                 members = self._follow_hover_plan(flight, members)
             if self.cfg.status_file:

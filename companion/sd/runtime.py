@@ -257,6 +257,7 @@ class ServiceDroneProcess:
                 wait(self.cfg.mission_timeout_s)
             except Exception as exc:
                 log.error("%s: cannot fly: %s", sd_id, exc)
+                drone.check_autopilot()  # a failed pack refuses arming: say so before leaving
                 return
         drone.run(duration_s=self.cfg.duration_s)
 
@@ -286,6 +287,11 @@ class ServiceDroneProcess:
             t.start()
             self._threads.append(t)
         while any(t.is_alive() for t in self._threads) and not self._stop.is_set():
+            for d in self.drones.values():
+                try:
+                    d.check_autopilot()  # a failsafe RTL/LAND: stop surveying, tell the base
+                except Exception:
+                    log.exception("%s: autopilot check failed", d.sd_id)
             if self.cfg.status_file:
                 write_atomic_text(self.cfg.status_file, json.dumps(self.status()))
             if self.on_tick is not None:  # e.g. the systemd watchdog (companion.deploy)

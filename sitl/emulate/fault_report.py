@@ -15,6 +15,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
+from sitl.emulate.failsafe_report import failsafe_events
 from sitl.emulate.report import _events, _open_store, summary
 
 if TYPE_CHECKING:
@@ -180,6 +181,13 @@ def failure_report(
     }
     figures = _figures(run, out)
     report["failures"] = entries
+    report["failsafes"] = failsafe_events(
+        out=out,
+        causes={} if run.responder is None else dict(run.responder.causes),
+        fired=fired,
+        recoveries=recoveries,
+        t0_s=run.schedule.t0_s,
+    )
     report["failover"] = failover
     report.setdefault("figures", [])
     report["figures"] = [*report["figures"], *figures]

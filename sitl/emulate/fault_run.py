@@ -138,6 +138,9 @@ class FaultRun:
         self._lock = threading.Lock()
         self._early: list[Any] = []
         self.finished: Callable[[str], bool] = lambda drone: False
+        self.sd_proc: dict[str, str] = {}  # SD -> its process name (a spare's once started)
+        # A spare pool's hook (sitl.emulate.spares): a failsafe'd SD replaced -> the spare's id.
+        self.replace_failsafe: Callable[[str, str], str | None] | None = None
 
     # ------------------------------------------------------------------ the base station
     def start_base_station(self, *, log_path: Path, fallback: Any = None) -> str:
@@ -230,7 +233,11 @@ class FaultRun:
 
     def _on_lost(self, msg: Any) -> None:
         drone, role = str(msg.drone_id), str(msg.role)
-        if role == "sd" and drone not in self.killed and self.finished(drone):
+        # deferred: the proto module is loaded by the base station anyway, not at import
+        from missions.proto import aeroresq_pb2 as pb
+
+        failsafe = int(getattr(msg, "cause", 0)) == pb.LOSS_CAUSE_AUTOPILOT_FAILSAFE
+        if role == "sd" and not failsafe and drone not in self.killed and self.finished(drone):
             # Its process ended the survey and exited: silence, but nothing to re-partition.
             return
         if drone in self.handed_off:  # a spare already has its unflown waypoints
@@ -251,6 +258,17 @@ class FaultRun:
             self.schedule.record_detection(
                 drone, detected_at_mono_s=self.detections[drone].t_mono_s
             )
+        if failsafe and responder is not None and self.replace_failsafe is not None:
+            spare = self.replace_failsafe(drone, role)  # with a spare pool: replaced like a handoff
+            if spare is not None:
+                responder.handed_over(
+                    drone_id=drone,
+                    role=role,
+                    cause="autopilot failsafe",
+                    reason=str(msg.reason),
+                    did=f"replaced by spare {spare} (its unflown waypoints)",
+                )
+                return
         if responder is not None:
             responder(msg)
 
