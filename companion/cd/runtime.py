@@ -259,7 +259,9 @@ class CoordinatorProcess:
         from companion.mavlink.flight import MavlinkFlight, scaled_link
 
         assert self.cfg.mavlink_url and self.cfg.hover_latlon
-        link = scaled_link(speedup=self.cfg.speedup, stream_rate_hz=0.2, tick_s=0.1)
+        # 1 Hz of the tracked messages only: what the ALL request at 0.2 Hz gave (rounded up to
+        # 1 Hz per group), minus the groups nobody reads
+        link = scaled_link(speedup=self.cfg.speedup, stream_rate_hz=1.0, tick_s=0.1)
         opts = self.cfg.extra.get("link_options")
         flight: Any
         if opts is not None:  # a drone file (companion.deploy): its identity, signing, UART

@@ -107,11 +107,15 @@ class LinkConfig:
 
 
 GCS_CONFIG = LinkConfig()
+# A companion reads only what the state tracker keeps: asking for every stream group made
+# the autopilot encode, and the companion decode, three times the messages (ATTITUDE,
+# VFR_HUD, RC_CHANNELS...) that nobody read.
 COMPANION_CONFIG = LinkConfig(
     system_id=1,
     component_id=MAV_COMP_ID_ONBOARD_COMPUTER,
     mav_type=MAV_TYPE_ONBOARD_CONTROLLER,
     share_vehicle_sysid=True,
+    all_streams=False,
 )
 
 
@@ -450,7 +454,23 @@ class MavLink:
                 if self.state.capabilities == 0 and self._version_asked < 4:
                     self.request_autopilot_version()
                 self._next_streams = now + 5.0
-            await asyncio.sleep(self.config.tick_s)
+            await asyncio.sleep(self._ticker_sleep_s(now))
+
+    def _ticker_sleep_s(self, now: float) -> float:
+        """Real seconds until the ticker has work: our next HEARTBEAT, a stream re-ask or the
+        moment the vehicle's silence would pass the link timeout (never below ``tick_s``).
+
+        Sleeping to the next due instant, not one ``tick_s``, keeps an idle link near zero CPU:
+        48 drone links on 2 cores woke 20 times a second each for nothing.
+        """
+        if self._speedup <= 0:  # a virtual clock: time moves only when a test advances it
+            return self.config.tick_s
+        due = self._next_hb
+        if self._next_streams is not None:
+            due = min(due, self._next_streams)
+        if self._lost is None and (last := self.state.last_rx_mono_s) is not None:
+            due = min(due, last + self.config.link_timeout_s)
+        return max(self.config.tick_s, self.real_slice(due - now))
 
     def _check_liveness(self, now: float) -> None:
         if self._lost is not None:
