@@ -390,14 +390,24 @@ class SitlFleet:
     # ------------------------------------------------------------------ loop
     def _run(self) -> None:
         cpu0 = time.thread_time()
+        next_step = time.monotonic() + self.tick_s  # first tick after a client may connect
         try:
             while not self._stop.is_set():
-                t_tick = time.monotonic()
-                events = self._sel.select(timeout=self.tick_s)
+                events = self._sel.select(timeout=max(0.0, next_step - time.monotonic()))
                 with self._lock:
                     now = self.clock.monotonic()
                     for key, mask in events:
                         self._dispatch(key, mask, now)
+                    t_wall = time.monotonic()
+                    woken = any(k.data[0] == "wake" for k, _ in events)  # wake(): tick now
+                    if t_wall < next_step and not woken:
+                        # Input between ticks: answer it now, step the fleet on the tick. Stepping
+                        # every vehicle on each packet stepped 48 vehicles ~2x as often as ticks.
+                        for sv in {
+                            id(k.data[1]): k.data[1] for k, _ in events if k.data[1]
+                        }.values():
+                            self._flush(sv, now)
+                        continue
                     self._faults.run_due()
                     for sv in self.vehicles:
                         self._deliver_delayed_in(sv, now)
@@ -405,7 +415,8 @@ class SitlFleet:
                         self._flush(sv, now)
                     self.ticks += 1
                     self.loop_cpu_s = time.thread_time() - cpu0
-                self.max_tick_s = max(self.max_tick_s, time.monotonic() - t_tick - self.tick_s)
+                self.max_tick_s = max(self.max_tick_s, t_wall - next_step)
+                next_step = max(next_step + self.tick_s, t_wall)
         except BaseException as exc:  # surfaced to tests and the CLI rather than lost
             self.error = exc
             raise
