@@ -388,9 +388,11 @@ class GrpcReassignNotifier:
 class HeartbeatRunner:
     """Ticks a :class:`CoordinatorNode` every interval on ``clock``, in a thread.
 
-    After each tick it runs the SD monitor (with the SDs :func:`assign_sds` gives this
-    CD in the current view, via ``sd_ids``; only while :meth:`CoordinatorNode.in_contact`)
-    and, on the client, the recovery sweep.
+    The SD monitor (with the SDs :func:`assign_sds` gives this CD in the current view, via
+    ``sd_ids``; only while :meth:`CoordinatorNode.in_contact`) runs every interval on a
+    second thread: its beats go one SD after another, each up to half an interval, so a few
+    starved SDs held the CD beats back past the peers' timeouts. :meth:`step` runs both
+    in turn (tests stepping a virtual clock), and, when given, the recovery sweep.
     """
 
     def __init__(
@@ -410,13 +412,21 @@ class HeartbeatRunner:
         if sd_monitor is not None and sd_monitor.contact_s is None:
             sd_monitor.contact_s = node.last_contact_s
         self._stop = threading.Event()
-        self._thread: threading.Thread | None = None
+        self._threads: list[threading.Thread] = []
         self.errors: list[str] = []
 
     def step(self) -> None:
+        self.step_cds()
+        self.step_sds()
+
+    def step_cds(self) -> None:
+        """One CD heartbeat round (and the recovery sweep, when this runner was given one)."""
         self.node.tick()
         if self.recovery is not None:
             self.recovery.sweep()
+
+    def step_sds(self) -> None:
+        """One round of SD beats and verdicts."""
         if self.sd_monitor is not None:
             if not self.node.in_contact():
                 # Cut off (or between clients): no SD verdicts from here; each SD gets a fresh
@@ -430,15 +440,16 @@ class HeartbeatRunner:
                 self.sd_monitor.set_watched(mine)
             self.sd_monitor.tick()
 
-    def _loop(self) -> None:
+    def _loop(self, round_fn: Callable[[], None]) -> None:
         interval = self.node.config.interval_s
         next_t = self.clock.monotonic()
         while not self._stop.is_set():
             try:
-                self.step()
+                round_fn()
             except Exception as exc:  # keep beating; the report shows what failed
                 self.errors.append(f"{type(exc).__name__}: {exc}")
-            next_t += interval
+            # A round that overran starts the next at once, not in a burst of missed ones.
+            next_t = max(next_t + interval, self.clock.monotonic())
             while not self._stop.is_set():
                 left = next_t - self.clock.monotonic()
                 if left <= 0:
@@ -446,14 +457,19 @@ class HeartbeatRunner:
                 self.clock.sleep(min(left, interval / 4))
 
     def start(self) -> HeartbeatRunner:
-        if self._thread is None:
-            self._thread = threading.Thread(
-                target=self._loop, name=f"heartbeat-{self.node.cd_id}", daemon=True
-            )
-            self._thread.start()
+        if not self._threads:
+            rounds = [("heartbeat", self.step_cds)]
+            if self.sd_monitor is not None:
+                rounds.append(("sd-beats", self.step_sds))
+            for name, fn in rounds:
+                t = threading.Thread(
+                    target=self._loop, args=(fn,), name=f"{name}-{self.node.cd_id}", daemon=True
+                )
+                self._threads.append(t)
+                t.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
-        if self._thread is not None:
-            self._thread.join(timeout=5)
+        for t in self._threads:
+            t.join(timeout=5)

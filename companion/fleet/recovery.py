@@ -295,14 +295,28 @@ class RecoveryService:
             except FleetError as exc:
                 self.records.append(LossRecord(loss=loss, reassignment=None, error=str(exc)))
 
-    def warm(self) -> None:
-        """Read every peer's ownership, at most every ``warm_every_s``.
+    def warms_here(self) -> bool:
+        """Whether this CD keeps the peers' ownership warm: the client, and the CD first in
+        line to stand for election when the client is lost (``CoordinatorNode``'s order).
 
-        Any CD may become the client, so each keeps its view of the others' owner logs
-        current; on IoTDB the failover read after a loss is then only the newest rows.
+        Every CD warming every peer each interval was ``n(n-1)`` owner-log reads per interval
+        on the replicated store for views only the next client would use; a CD further down
+        the line that does become client reads the whole log once, a slower but correct move.
+        """
+        node = self.node
+        if node.role is Role.CLIENT:
+            return True
+        client = node.client_id
+        order = [m for m in node.members if m != client and m not in node.evicted]
+        return bool(order) and order[0] == node.cd_id
+
+    def warm(self) -> None:
+        """Read every peer's ownership, at most every ``warm_every_s`` (see :meth:`warms_here`).
+
+        On IoTDB the failover read after a loss is then only the newest rows.
         """
         now = self.clock.monotonic()
-        if now - self._warmed_at_s < self.warm_every_s:
+        if now - self._warmed_at_s < self.warm_every_s or not self.warms_here():
             return
         self._warmed_at_s = now
         for cd in sorted(self.node.members):

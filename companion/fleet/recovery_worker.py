@@ -20,7 +20,8 @@ from companion.fleet.recovery import RecoveryService
 from missions.clock import Clock
 
 log = logging.getLogger(__name__)
-_POLL_WALL_S = 0.05  # how often the idle worker looks at its queue and the sweep schedule
+_POLL_WALL_S = 0.05  # the idle worker's shortest wait (and its wait on a virtual clock)
+_MAX_WAIT_WALL_S = 1.0  # and its longest: a loss queued wakes it at once anyway
 
 
 class RecoveryWorker:
@@ -49,7 +50,7 @@ class RecoveryWorker:
         self.interval_s = interval_s
         self.after_loss = after_loss
         self.errors: list[str] = []
-        self._queue: queue.Queue[CdLoss] = queue.Queue()
+        self._queue: queue.Queue[CdLoss | None] = queue.Queue()  # None: stop
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
 
@@ -73,11 +74,12 @@ class RecoveryWorker:
         next_sweep = self.clock.monotonic()
         while not self._stop.is_set():
             try:
-                loss = self._queue.get(timeout=_POLL_WALL_S)
+                loss = self._queue.get(timeout=self._wait_wall_s(next_sweep))
             except queue.Empty:
                 pass
             else:
-                self._handle(loss)
+                if loss is not None:
+                    self._handle(loss)
                 continue  # losses first: a sweep may wait for the queue to drain
             if self.clock.monotonic() >= next_sweep:
                 try:
@@ -85,6 +87,17 @@ class RecoveryWorker:
                 except Exception as exc:
                     self.errors.append(f"sweep: {type(exc).__name__}: {exc}")
                 next_sweep = self.clock.monotonic() + self.interval_s
+
+    def _wait_wall_s(self, next_sweep: float) -> float:
+        """Wall seconds to wait for a loss: until the next sweep is due, within the bounds.
+
+        A fixed 50 ms poll woke every CD 20 times a second for nothing.
+        """
+        speedup = float(getattr(self.clock, "speedup", 0.0) or 0.0)
+        if speedup <= 0:  # a virtual clock moves only when a test advances it
+            return _POLL_WALL_S
+        due_s = (next_sweep - self.clock.monotonic()) / speedup
+        return min(_MAX_WAIT_WALL_S, max(_POLL_WALL_S, due_s))
 
     def start(self) -> RecoveryWorker:
         if self._thread is None:
@@ -94,5 +107,6 @@ class RecoveryWorker:
 
     def stop(self) -> None:
         self._stop.set()
+        self._queue.put(None)  # wake the waiting worker
         if self._thread is not None:
             self._thread.join(timeout=5)

@@ -216,3 +216,41 @@ def test_a_superseded_recovery_moves_none_on_any_survivor(store: SQLiteRequestSt
             clock=VirtualClock(),
         )
     assert {r.r_id: (r.c_id_p, r.epoch) for r in store.list()} == before
+
+
+class CountingStore(SQLiteRequestStore):
+    """The real SQLite store, counting who read whose ownership."""
+
+    def __init__(self, path: Path) -> None:
+        super().__init__(path)
+        self.owned_reads: Counter[str] = Counter()
+
+    def owned(self, *, c_id_p: str, statuses=None):  # type: ignore[no-untyped-def]
+        self.owned_reads[c_id_p] += 1
+        return super().owned(c_id_p=c_id_p, statuses=statuses)
+
+
+def test_only_the_client_and_the_next_in_line_warm_the_peers_ownership(tmp_path: Path) -> None:
+    store = CountingStore(tmp_path / "fleet.sqlite")
+    ids = ["cd0", "cd1", "cd2", "cd3", "cd4"]
+    populate(store, owners=ids, n_active=20, n_pending=5)
+    sf = StoreFleet(store, ids, static_loads={cd: 0.0 for cd in ids})
+    sf.step(2)
+    assert sf.fleet.clients() == ["cd0"]
+    warmers = [cd for cd, rec in sf.recovery.items() if rec.warms_here()]
+    assert warmers == ["cd0", "cd1"]  # the client and the first to stand when it is lost
+    store.owned_reads.clear()
+    sf.clock.advance(10.0)  # past warm_every_s, no beat in between
+    for rec in sf.recovery.values():
+        rec.warm()
+    # Each warmer reads its 4 peers once: 8 reads a round, not 5 x 4 = 20.
+    assert sum(store.owned_reads.values()) == 8
+    assert store.owned_reads["cd0"] == 1 and store.owned_reads["cd1"] == 1
+    # The client lost: cd1 becomes client and cd2 is next in line.
+    sf.fleet.kill("cd0")
+    sf.step(8)
+    assert sf.fleet.clients() == ["cd1"]
+    assert [cd for cd, rec in sf.recovery.items() if cd != "cd0" and rec.warms_here()] == [
+        "cd1",
+        "cd2",
+    ]
