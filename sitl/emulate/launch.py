@@ -209,6 +209,12 @@ def start_cds(
     return coordinators
 
 
+# SD processes start this many at a time. Every drone a process (40 interpreters importing
+# grpc, numpy and pymavlink at once) held 2 cores at load 40+ for a minute: the launcher's
+# SITL thread starved and the SDs' vehicle links were declared lost before the flights began.
+SD_SPAWN_WAVE = 4
+
+
 def start_sds(
     emu: Emulation,
     prep: Prepared,
@@ -220,6 +226,8 @@ def start_sds(
     """Start the SD companion processes; returns their SD groups and each SD's gRPC port."""
     cfg, sd_ids = emu.cfg, prep.sd_ids
     groups = emu.wiring.sd_groups(sd_ids, per_process=cfg.sds_per_process)
+    sd_ports: dict[str, int] = {}
+    starting: list[str] = []
     for g, ids in enumerate(groups):
         name = f"sdp{g}"
         coord_file = emu.wiring.coordinators_file(
@@ -247,13 +255,20 @@ def start_sds(
             car_share=cfg.car_share,
         )
         emu.spawn(name, cli_args(*run_args(sd_files)))
-    sd_ports: dict[str, int] = {}
-    for g in range(len(groups)):
-        name = f"sdp{g}"
-        sd_ports.update(
+        starting.append(name)
+        if len(starting) >= SD_SPAWN_WAVE:
+            _collect_ports(emu, starting, into=sd_ports)
+    _collect_ports(emu, starting, into=sd_ports)
+    return groups, sd_ports
+
+
+def _collect_ports(emu: Emulation, names: list[str], *, into: dict[str, int]) -> None:
+    """Wait for the SD processes ``names`` to serve; their SDs' ports go ``into``; empties ``names``."""
+    for name in names:
+        into.update(
             json.loads(wait_file(emu.out / "status" / f"{name}.port", [emu.procs[name]], 180))
         )
-    return groups, sd_ports
+    names.clear()
 
 
 def launch(emu: Emulation, prep: Prepared, clock: SystemClock) -> LaunchedFleet:
