@@ -572,9 +572,11 @@ class FaultRun:
             "heartbeat_interval_s": self.heartbeat_interval_s,
             "heartbeat_misses": 3,
         }
-        figures = self._figures(out)
         report["failures"] = entries
         report["failover"] = failover
+        # Written before the figures: a plot that fails must not take the measurement with it.
+        (out / "report.json").write_text(json.dumps(report, indent=1))
+        figures = self._figures(out)
         report.setdefault("figures", [])
         report["figures"] = [*report["figures"], *figures]
         (out / "report.json").write_text(json.dumps(report, indent=1))
