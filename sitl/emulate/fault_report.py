@@ -179,7 +179,6 @@ def failure_report(
         "heartbeat_interval_s": run.heartbeat_interval_s,
         "heartbeat_misses": 3,
     }
-    figures = _figures(run, out)
     report["failures"] = entries
     report["failsafes"] = failsafe_events(
         out=out,
@@ -189,6 +188,9 @@ def failure_report(
         t0_s=run.schedule.t0_s,
     )
     report["failover"] = failover
+    # Written before the figures: a plot that fails must not take the measurement with it.
+    (out / "report.json").write_text(json.dumps(report, indent=1))
+    figures = _figures(run, out)
     report.setdefault("figures", [])
     report["figures"] = [*report["figures"], *figures]
     (out / "report.json").write_text(json.dumps(report, indent=1))
