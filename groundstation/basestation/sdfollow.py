@@ -24,7 +24,7 @@ from __future__ import annotations
 import json
 import logging
 from concurrent.futures import Future
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -162,6 +162,8 @@ class RegistrySds:
         self.tls = tls
         self.timeout_s = timeout_s
         self.last: dict[str, SdBeat] = {}
+        # Every SD's last answer ever: a lost SD's unflown part starts where it last said it was.
+        self.last_known: dict[str, SdBeat] = {}
         self.silent: dict[str, str] = {}  # registered SDs that did not answer: why
         self._channels: dict[str, tuple[str, grpc.Channel]] = {}
         self._seq = 0
@@ -189,13 +191,22 @@ class RegistrySds:
             except grpc.RpcError as exc:
                 silent[sd] = f"{exc.code().name}: {exc.details()}"
         self.last, self.silent = beats, silent
+        self.last_known.update(beats)
         if silent:  # left out of the re-plan: say why (PERMISSION_DENIED: its role table)
             log.warning("registered SDs that did not answer the heartbeat: %s", silent)
         self.sink.retarget({sd: entries[sd] for sd in beats})
         return beats
 
     def sd_state(self) -> dict[str, tuple[LatLon | None, int | None]]:
-        return {sd: (b.position, b.mission_seq) for sd, b in self.poll().items()}
+        """Position and mission item of every SD: now where it answers, else its last answer."""
+        self.poll()
+        return {sd: (b.position, b.mission_seq) for sd, b in self.last_known.items()}
+
+    def new_mission(self, sd: str) -> None:
+        """``sd`` took a new mission: the item it last reported was one of the old mission's."""
+        beat = self.last_known.get(sd)
+        if beat is not None:
+            self.last_known[sd] = replace(beat, mission_seq=None)
 
     def battery_pct(self) -> dict[str, float]:
         return {sd: b.battery_pct for sd, b in self.last.items()}
@@ -238,6 +249,13 @@ class SdFollower:
     def perimeter_changed(self, version: Perimeter) -> None:
         self.responder.perimeter_changed(version)
 
+    def lost_drone(self, msg: pb.LostDrone) -> None:
+        """``BaseStationService.on_lost_drone``: a lost SD's unflown waypoints go to the live
+        SDs (the responder's re-partition, uploaded); a lost CD's survivors ask ``HoverPlan``
+        for their new hover points themselves, so nothing is flown from here."""
+        if msg.role == "sd":
+            self.responder(msg)
+
     def close(self) -> None:
         self.responder.close()
         self.sds.close()
@@ -265,6 +283,8 @@ def attach_sd_follower(
     sds = RegistrySds(registry, sender_id=sender_id, sink=sink, tls=tls)
 
     def on_result(res: SdReplan | HoverReplan | PerimeterReplan) -> None:
+        for sd in getattr(res, "uploaded", ()):
+            sds.new_mission(sd)
         data = replan_record(res)
         log.info("SD re-plan: %s", {k: v for k, v in data.items() if k != "waypoints"})
         if record is not None:

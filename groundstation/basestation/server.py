@@ -72,6 +72,8 @@ def serve(cfg: ServeConfig, *, stop: threading.Event | None = None) -> int:
         )
         svc.state.perimeter_version = perimeter.version_id
         follower = _follow_fire(svc, cfg, perimeter)
+        if follower is not None:  # a lost SD's stretch is re-partitioned over the live SDs
+            svc.on_lost_drone = follower.lost_drone
     try:
         return _serve(svc, cfg, perimeter, stop=stop)
     finally:

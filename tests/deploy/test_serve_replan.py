@@ -113,7 +113,8 @@ def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path
     sds = sorted(plan.missions)
     assert len(sds) == 3
     certs = tmp_path / "certs"  # mutual TLS, as in the field: the role table is enforced
-    init_fleet(certs, [*sds, "bs"])
+    cd_id = sorted(plan.hover)[0]  # only its certificate: it reports a lost SD, as CDs do
+    init_fleet(certs, [*sds, cd_id, "bs"])
     # Frames without fire: no fire report of the SDs' own muddles the test.
     frames = tmp_path / "frames"
     frames.mkdir()
@@ -237,18 +238,69 @@ def test_gs_serve_replans_the_live_sds_on_a_new_perimeter_version(tmp_path: Path
 
             _wait("the re-planned missions on the autopilots", uploaded, procs, 30.0)
             on_autopilots_s = time.monotonic() - t_fire
-            # 3. The companions let go of their links; the autopilots' missions, over MAVLink.
-            for p, _ in procs[1:]:
+            # 3. The last SD dies (kill -9) and a CD reports it: its unflown part goes to the
+            # live SDs, re-planned by the base station and uploaded through their companions.
+            lost_sd, survivors = sds[2], sds[:2]
+            os.killpg(procs[3][0].pid, signal.SIGKILL)
+            procs[3][0].wait(30)
+            with make_channel(bs, tls=FleetTLS.load(certs, cd_id)) as cd_ch:
+                pbg.BaseStationStub(cd_ch).ReportLostDrone(
+                    pb.LostDrone(drone_id=lost_sd, role="sd", reported_by=cd_id,
+                                 reason="missed heartbeats"),
+                    timeout=5,
+                )  # fmt: skip
+            alive = [procs[0], procs[1], procs[2]]
+            (loss,) = _wait("the lost SD's re-plan", lambda: [r for r in _log(bs_log, "sd_replan")
+                            if r.get("lost")], alive, 30.0)  # fmt: skip
+            assert loss["lost"] == [lost_sd] and loss["uploaded"] == survivors, loss
+            assert loss["failed"] == {}, loss
+            # What sd-3 had not flown of its re-planned stretch is flown by the survivors.
+            after = {sd: [tuple(p) for p in loss["waypoints"][sd]] for sd in survivors}
+
+            def cell(p: tuple[float, ...]) -> tuple[float, float]:  # items hold 1e-7 degrees
+                return (round(p[0], 6), round(p[1], 6))
+
+            took = {cell(p) for v in after.values() for p in v}
+            # sd-3's last waypoint is flown by a survivor, and the survivors got more than
+            # what was left of their own stretches.
+            own = [p for sd in survivors for p in wps[sd] if cell(p) in took]
+            assert cell(wps[lost_sd][-1]) in took, (loss["per_sd"], [len(v) for v in wps.values()])
+            assert sum(map(len, after.values())) > len(own), (len(own), after)
+
+            # The same opening items (home, takeoff, speed) before the new part's waypoints.
+            want_count = {sd: len(expected[sd]) - len(wps[sd]) + len(after[sd]) for sd in after}
+
+            def survivors_uploaded() -> bool:
+                return all(
+                    fleet.vehicles[i].state.mission_count == want_count[sd]
+                    for i, sd in enumerate(survivors)
+                )
+
+            _wait("the survivors' missions on their autopilots", survivors_uploaded, alive, 30.0)
+            # 4. The companions let go of their links; the autopilots' missions, over MAVLink.
+            for p, _ in procs[1:3]:
                 os.killpg(p.pid, signal.SIGTERM)
-            for p, _ in procs[1:]:
+            for p, _ in procs[1:3]:
                 p.wait(30)
             for i, sd in enumerate(sds):
                 got = asyncio.run(_read_back(fleet.vehicles[i].url))
-                want = expected[sd]
-                assert [it.command for it in got[1:]] == [it.command for it in want[1:]], sd
                 got_wp = [(it.x, it.y) for it in got[1:] if it.command == MAV_CMD_NAV_WAYPOINT]
-                want_wp = [(it.x, it.y) for it in want[1:] if it.command == MAV_CMD_NAV_WAYPOINT]
-                assert got_wp == want_wp and len(got_wp) == len(wps[sd]), sd
+                if sd == lost_sd:  # killed after the fire re-plan: that mission is still on it
+                    want = expected[sd]
+                    assert [it.command for it in got[1:]] == [it.command for it in want[1:]]
+                    want_wp = [
+                        (it.x, it.y) for it in want[1:] if it.command == MAV_CMD_NAV_WAYPOINT
+                    ]
+                    assert got_wp == want_wp and len(got_wp) == len(wps[sd]), sd
+                else:  # the loss re-plan's part, exactly
+                    got_ll = [
+                        (it.lat_deg, it.lon_deg)
+                        for it in got[1:]
+                        if it.command == MAV_CMD_NAV_WAYPOINT
+                    ]
+                    assert len(got_ll) == len(after[sd]), sd
+                    for (lat, lon), (want_lat, want_lon) in zip(got_ll, after[sd], strict=True):
+                        assert abs(lat - want_lat) < 1e-6 and abs(lon - want_lon) < 1e-6, sd
                 first = [
                     (it.x, it.y)
                     for it in plan.missions[sd][1:]
