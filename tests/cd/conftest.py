@@ -11,24 +11,6 @@ import pytest
 from companion.escape import SafeZone, load_groundmap, make_planner
 from missions.fires import load_fire
 
-REPO = Path(__file__).resolve().parents[2]
-GRAPH_2KM = REPO / "groundstation/data/osm/paradise_camp_osm20181107_drive_service_2km.graphml.gz"
-
-
-@pytest.fixture(scope="session")
-def paradise_2km(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    """The ground-map artifact of the Paradise 2 km OSM graph (built once per session)."""
-    from groundstation.groundmap.cache import cached_build
-
-    return cached_build(
-        GRAPH_2KM,
-        name="paradise-2km",
-        perimeter=load_fire("paradise", at="08:30"),
-        clip_bbox_wsen=None,
-        cache_dir=tmp_path_factory.mktemp("gm"),
-        progress=False,
-    )
-
 
 @pytest.fixture(scope="session")
 def planner_and_zones(paradise_2km: Path) -> tuple[Any, list[SafeZone]]:

@@ -81,8 +81,13 @@ def test_route_json_contract_on_adhoc_inputs(
 
 
 def test_readme_main_job_draws_a_map(
-    capsys: pytest.CaptureFixture[str], cache: Path, tmp_path: Path
+    capsys: pytest.CaptureFixture[str],
+    groundmap_cache: Path,
+    monkeypatch: pytest.MonkeyPatch,
+    tmp_path: Path,
 ) -> None:
+    # The shipped Paradise map: the session's cache builds it once for every test that needs it.
+    monkeypatch.setenv("AERORESQ_CACHE", str(groundmap_cache))
     png = tmp_path / "out" / "route.png"
     rc = main(
         [

@@ -21,8 +21,8 @@ pytestmark = pytest.mark.slow
 
 
 @pytest.mark.parametrize("fire", ["paradise", "palisades"])
-def test_fast_equals_min_per_zone_astar_on_shipped_graph(fire: str, tmp_path: Path) -> None:
-    gm = load_groundmap(ensure_groundmap(fire, cache_dir=tmp_path, progress=False))
+def test_fast_equals_min_per_zone_astar_on_shipped_graph(fire: str, groundmap_cache: Path) -> None:
+    gm = load_groundmap(ensure_groundmap(fire, cache_dir=groundmap_cache, progress=False))
     zones = load_safe_zones(safe_zones_path(fire))
     versions = fire_versions(fire)
     rng = np.random.default_rng(1)

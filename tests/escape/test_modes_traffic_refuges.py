@@ -16,9 +16,9 @@ from missions.fires import fire_versions, safe_zones_path
 
 
 @pytest.fixture(scope="module")
-def gm(tmp_path_factory: pytest.TempPathFactory) -> GroundMap:
+def gm(groundmap_cache: Path) -> GroundMap:
     return load_groundmap(
-        ensure_groundmap("paradise", cache_dir=tmp_path_factory.mktemp("cache"), progress=False)
+        ensure_groundmap("paradise", cache_dir=groundmap_cache, progress=False)
     ).warm()
 
 

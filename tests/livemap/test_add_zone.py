@@ -30,23 +30,7 @@ from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import make_channel
 
-REPO = Path(__file__).resolve().parents[2]
-GRAPH_2KM = REPO / "groundstation/data/osm/paradise_camp_osm20181107_drive_service_2km.graphml.gz"
 PERSON = (39.7596, -121.6219)
-
-
-@pytest.fixture(scope="module")
-def paradise_2km(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from groundstation.groundmap.cache import cached_build
-
-    return cached_build(
-        GRAPH_2KM,
-        name="paradise-2km",
-        perimeter=load_fire("paradise", at="08:30"),
-        clip_bbox_wsen=None,
-        cache_dir=tmp_path_factory.mktemp("gm"),
-        progress=False,
-    )
 
 
 def _add(stub: Any, zone_id: str, lat: float, lon: float) -> Any:

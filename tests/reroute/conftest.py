@@ -16,23 +16,10 @@ from companion.store import open_store
 from missions.clock import VirtualClock
 from missions.fires import load_fire
 
-REPO = Path(__file__).resolve().parents[2]
-GRAPH_2KM = REPO / "groundstation/data/osm/paradise_camp_osm20181107_drive_service_2km.graphml.gz"
-
 
 @pytest.fixture(scope="session")
-def groundmap_2km(tmp_path_factory: pytest.TempPathFactory) -> GroundMap:
-    from groundstation.groundmap.cache import cached_build
-
-    art = cached_build(
-        GRAPH_2KM,
-        name="paradise-2km",
-        perimeter=load_fire("paradise", at="08:30"),
-        clip_bbox_wsen=None,
-        cache_dir=tmp_path_factory.mktemp("gm"),
-        progress=False,
-    )
-    return load_groundmap(art)
+def groundmap_2km(paradise_2km: Path) -> GroundMap:
+    return load_groundmap(paradise_2km)
 
 
 @pytest.fixture(scope="session")
