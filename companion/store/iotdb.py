@@ -156,23 +156,9 @@ class IoTDBRequestStore(OwnerLog):
         self.retry_s = self.retry.budget_s
         self.clock: Clock = clock if clock is not None else SystemClock()
         self._lock = threading.RLock()
-        self._db = IoTDBSessions(
-            self.node_urls,
-            user=user,
-            password=password,
-            database=database,
-            retry=self.retry,
-            clock=self.clock,
-            connect_timeout_ms=int(connect_timeout_s * 1000),
-        )
-        self._last_ms = 0
-        self._batch_ms = 0
-        self.writer = uuid.uuid4().hex[:12]
-        self._init_owner_log(
-            clock_skew_s=clock_skew_s, fresh_id_s=fresh_id_s, fence_max_age_s=fence_max_age_s
-        )
-        if fence_max_age_s > 0 and background_fence:
-            side = IoTDBSessions(
+
+        def sessions() -> IoTDBSessions:  # the writer's, and the background fence's own
+            return IoTDBSessions(
                 self.node_urls,
                 user=user,
                 password=password,
@@ -181,6 +167,16 @@ class IoTDBRequestStore(OwnerLog):
                 clock=self.clock,
                 connect_timeout_ms=int(connect_timeout_s * 1000),
             )
+
+        self._db = sessions()
+        self._last_ms = 0
+        self._batch_ms = 0
+        self.writer = uuid.uuid4().hex[:12]
+        self._init_owner_log(
+            clock_skew_s=clock_skew_s, fresh_id_s=fresh_id_s, fence_max_age_s=fence_max_age_s
+        )
+        if fence_max_age_s > 0 and background_fence:
+            side = sessions()
             self._fence_db = side
             self._refresher = FenceRefresher(
                 log=self,
