@@ -58,6 +58,9 @@ log = logging.getLogger(__name__)
 
 MAX_SUBSTEP_S = 0.1  # also the finest stream sampling after a slow tick (10 Hz simulated)
 BACKFILL_S = 2.0  # after a slow tick, streams are sampled over at most this much simulated time
+# Disarmed on the ground nothing moves, so the battery (the launcher's largest cost for 48
+# idle vehicles at 100 Hz) is stepped this often, with the time summed: the same charge.
+IDLE_BATTERY_STEP_S = 0.1
 
 
 @dataclass(frozen=True)
@@ -169,6 +172,8 @@ class Vehicle:
         self.reached_log: list[tuple[int, float, float]] = []
         # battery
         self.battery = BatteryModel(cells=config.cells, capacity_wh=config.airframe.battery_wh)
+        self._idle_dt = 0.0  # idle time not yet drawn from the battery, at _idle_w
+        self._idle_w = 0.0
         # faults and link
         self.killed = False
         self.link_up = True
@@ -444,7 +449,11 @@ class Vehicle:
             sample_from = now - BACKFILL_S
             for _ in range(steps):
                 t += h
-                self._step(h, t)
+                if self.landed and not self.armed:
+                    self._idle_step(h, t)
+                else:
+                    self._settle_idle(t - h)
+                    self._step(h, t)
                 if t >= sample_from:
                     telemetry.emit_streams(self, t)
         else:
@@ -469,6 +478,22 @@ class Vehicle:
             why = self.arming_failure()
             if why is not None:
                 self.statustext(f"PreArm: {why}", 2)
+
+    def _idle_step(self, dt: float, now: float) -> None:
+        """Disarmed on the ground: boot events every step, the battery every
+        :data:`IDLE_BATTERY_STEP_S` (a threshold is seen at most that much later)."""
+        self._boot_events(now)
+        if self._idle_dt == 0.0:
+            self._idle_w = failsafes.power_w(self)  # constant while idle
+        self._idle_dt += dt
+        if self._idle_dt >= IDLE_BATTERY_STEP_S - 1e-9:
+            self._settle_idle(now)
+
+    def _settle_idle(self, now: float) -> None:
+        """Draw the idle time not yet drawn, at the idle power (the vehicle may be armed now)."""
+        if self._idle_dt > 0.0:
+            failsafes.battery_step(self, self._idle_dt, now, draw_w=self._idle_w)
+            self._idle_dt = 0.0
 
     def _step(self, dt: float, now: float) -> None:
         self._boot_events(now)

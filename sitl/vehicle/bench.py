@@ -16,9 +16,15 @@ import time
 from typing import Any
 
 from missions.cliutil import any_int, finite_float, number
+from sitl.vehicle import telemetry
+from sitl.vehicle.autopilot import Vehicle
+from sitl.vehicle.config import VehicleConfig
 from sitl.vehicle.vehicle_host import SitlFleet
 
 GPI_MSGID = 33  # GLOBAL_POSITION_INT
+# What a companion link asks for (missions/mavlink/link.py, SET_MESSAGE_INTERVAL): GPI,
+# SYS_STATUS, MISSION_CURRENT, GPS_RAW_INT, BATTERY_STATUS
+COMPANION_STREAMS = (33, 1, 42, 24, 147)
 
 
 def _count_frames(buf: bytearray, counts: list[int]) -> None:
@@ -142,6 +148,53 @@ def bench_load(
     }
 
 
+def bench_update(
+    *, instances: int = 48, speedup: float = 2.0, duration_s: float = 10.0, tick_s: float = 0.01
+) -> dict[str, Any]:
+    """``Vehicle.update`` alone (no sockets) for ``instances`` idle vehicles, as the fleet
+    loop calls it: every ``tick_s`` of wall time, ``speedup`` times that in simulated time.
+
+    Each vehicle streams what an SD's companion asks for (``COMPANION_STREAMS`` at 1 Hz
+    simulated) after booting past its EKF settle time; then ``duration_s`` of wall time's
+    worth of ticks is run as fast as it goes, and timed by the thread's CPU clock.
+
+    Returns
+    -------
+    dict
+        ``us_per_update`` (CPU per vehicle per tick) and ``cpu_pct_per_vehicle`` (of one
+        core, at the fleet's tick rate), and the inputs.
+    """
+    vehicles = [
+        Vehicle(config=VehicleConfig(sysid=i + 1), index=i, t0_s=0.0) for i in range(instances)
+    ]
+    t = 0.0
+    for v in vehicles:
+        for mid in COMPANION_STREAMS:
+            telemetry.set_interval(v, mid, 1.0, t)
+    while t < 40.0:  # past the EKF settle time, in 0.1 s steps
+        t += 0.1
+        for v in vehicles:
+            v.update(t)
+            v.outbox.clear()
+    ticks = round(duration_s / tick_s)
+    dt = tick_s * speedup
+    cpu0 = time.thread_time()
+    for _ in range(ticks):
+        t += dt
+        for v in vehicles:
+            v.update(t)
+            v.outbox.clear()
+    per_update_s = (time.thread_time() - cpu0) / ticks / instances
+    return {
+        "instances": instances,
+        "speedup": speedup,
+        "tick_s": tick_s,
+        "updates": ticks * instances,
+        "us_per_update": round(1e6 * per_update_s, 2),
+        "cpu_pct_per_vehicle": round(100.0 * per_update_s / tick_s, 3),
+    }
+
+
 def main(argv: list[str] | None = None) -> int:
     """``python -m sitl.vehicle.bench [--instances N --speedup K --stream-hz H --duration-s S]``."""
     p = argparse.ArgumentParser(prog="python -m sitl.vehicle.bench", description=bench_load.__doc__)
@@ -154,7 +207,16 @@ def main(argv: list[str] | None = None) -> int:
         help="per stream group, simulated Hz",
     )
     p.add_argument("--duration-s", type=finite_float, default=10.0)
+    p.add_argument(
+        "--update-only",
+        action="store_true",
+        help="time Vehicle.update alone for idle vehicles, no sockets (bench_update)",
+    )
     a = p.parse_args(argv)
+    if a.update_only:
+        u = bench_update(instances=a.instances, speedup=a.speedup, duration_s=a.duration_s)
+        print(json.dumps(u))
+        return 0
     r = bench_load(
         instances=a.instances, speedup=a.speedup, stream_hz=a.stream_hz, duration_s=a.duration_s
     )

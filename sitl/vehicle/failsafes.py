@@ -34,15 +34,19 @@ def gps_failsafe(v: Vehicle, now: float) -> None:
         v._rtl_phase = "land"
 
 
-def battery_step(v: Vehicle, dt: float, now: float) -> None:
-    """Draw ``dt`` seconds of power and act on each ``BATT_*`` threshold crossed."""
-    if v.armed:
-        if v.landed:
-            p = 0.1 * v.airframe.hover_power_w
-        else:
-            p = v.airframe.power_w(speed_mps=math.hypot(v.ve, v.vn), climb_mps=v.vu)
-    else:
-        p = 0.0
+def power_w(v: Vehicle) -> float:
+    """What the vehicle draws now: nothing disarmed, a tenth of hover armed on the ground."""
+    if not v.armed:
+        return 0.0
+    if v.landed:
+        return 0.1 * v.airframe.hover_power_w
+    return v.airframe.power_w(speed_mps=math.hypot(v.ve, v.vn), climb_mps=v.vu)
+
+
+def battery_step(v: Vehicle, dt: float, now: float, *, draw_w: float | None = None) -> None:
+    """Draw ``dt`` seconds of power (``draw_w``, or :func:`power_w` now) and act on each
+    ``BATT_*`` threshold crossed."""
+    p = power_w(v) if draw_w is None else draw_w
     prm = v.params
     th = Thresholds(
         capacity_mah=prm["BATT_CAPACITY"].value,

@@ -260,6 +260,8 @@ class MissionServer:
 
     def update(self, now: float) -> None:
         """Repeat lost requests; cancel stalled uploads."""
+        if not self.store.uploads:
+            return  # called every tick for every vehicle
         for mtype, up in list(self.store.uploads.items()):
             if now - up.last_receive_t > UPLOAD_TIMEOUT_S:
                 del self.store.uploads[mtype]
