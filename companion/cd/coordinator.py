@@ -365,6 +365,7 @@ class Coordinator:
                     err,
                 )
                 self.events.write("moved_away", r_id=req.r_id, c_id=self.c_id)
+                self.tracker.ownership_changed()  # others may have moved with it
                 continue
             if err is not None:
                 log.error("%s: store writer gave up on %s: %s", self.c_id, req.r_id, err)
@@ -456,6 +457,8 @@ class Coordinator:
                 with self._lock:
                     self._inflight[r_id] = mine
                 self.pending.put(mine, low=True)
+        if accepted:
+            self.tracker.ownership_changed()  # walk them from the next round
         self.events.write("take_over", c_id=self.c_id, accepted=len(accepted), unknown=len(unknown))
         return accepted, unknown
 

@@ -29,6 +29,10 @@ from missions.clock import Clock
 log = logging.getLogger(__name__)
 
 FETCH_ALL_OVER = 8  # more unknown ACTIVE requests than this: one listing instead of one get each
+# Ownership is re-read from the store every N rounds (30 s at ε = 5 s), and on the round after
+# a notice (:meth:`Tracker.ownership_changed`: a take-over, a refused write). A request moved
+# away without a notice is walked (its writes refused by the store's fence) for at most N rounds.
+OWNED_REREAD_ROUNDS = 6
 
 
 class TrackerCounts(Protocol):
@@ -50,6 +54,8 @@ class Tracker:
     events : the coordinator's event log.
     stats : the coordinator's stats (``walk_updates`` and ``processed`` are the tracker's).
     interval_s : ε, clock seconds between rounds.
+    owned_reread_rounds : N, rounds between two reads of this CD's ownership from the store
+        (:data:`OWNED_REREAD_ROUNDS`; 1 reads it every round).
     """
 
     def __init__(
@@ -62,7 +68,10 @@ class Tracker:
         events: EventLog,
         stats: TrackerCounts,
         interval_s: float,
+        owned_reread_rounds: int = OWNED_REREAD_ROUNDS,
     ) -> None:
+        if owned_reread_rounds < 1:
+            raise ValueError(f"owned_reread_rounds must be >= 1, got {owned_reread_rounds}")
         self.c_id = c_id
         self.store = store
         self.clock = clock
@@ -75,6 +84,10 @@ class Tracker:
         self._tracked: dict[str, tuple[Request, float]] = {}  # ACTIVE states this CD wrote, when
         self._active_len_m: dict[str, float] = {}  # owned ACTIVE requests -> route length
         self._stored_since_list: set[str] = set()
+        self.owned_reread_rounds = owned_reread_rounds
+        self.owned_reads = 0  # ownership queries made (one store query each)
+        self._rounds_since_read = 0
+        self._reread = True  # the first round reads
 
     def load(self) -> tuple[float, int]:
         """(sum of ACTIVE route lengths in m, number of ACTIVE requests) owned by this CD."""
@@ -94,6 +107,11 @@ class Tracker:
                 self._tracked[req.r_id] = (req.copy(), time.monotonic())
             else:
                 self._tracked.pop(req.r_id, None)
+
+    def ownership_changed(self) -> None:
+        """Requests moved to or from this CD: re-read ownership on the next round."""
+        with self._lock:
+            self._reread = True
 
     def track_once(self) -> int:
         """One round over this CD's ACTIVE requests in the store; returns rows updated."""
@@ -132,8 +150,19 @@ class Tracker:
         The store's light listing says what this CD owns now (moves included); the states
         are the ones this CD wrote itself (a request's state changes only through its
         owner). Requests it never wrote (taken over) are read once. On IoTDB this keeps the
-        tracker from reading every route every round.
+        tracker from reading every route every round. The listing is read every
+        ``owned_reread_rounds`` rounds or after :meth:`ownership_changed`; in between, what
+        this CD owns is what it wrote (new routes are noted as they are stored).
         """
+        with self._lock:
+            self._rounds_since_read += 1
+            if not self._reread and self._rounds_since_read < self.owned_reread_rounds:
+                return sorted(
+                    (r.copy() for r, _ in self._tracked.values()), key=lambda r: (r.t_d_s, r.r_id)
+                )
+            self._reread = False  # a notice from now on asks for the round after this one
+            self._rounds_since_read = 0
+            self.owned_reads += 1
         t_read = time.monotonic()
         own = self.store.owned(c_id_p=self.c_id, statuses=[RequestStatus.ACTIVE])
         with self._lock:
@@ -195,7 +224,11 @@ class Tracker:
         for req, u in todo:
             err = refused.get(u.r_id)
             if isinstance(err, StaleOwner):
-                continue  # moved to another coordinator meanwhile
+                # moved to another coordinator meanwhile: stop walking it, re-read the rest
+                with self._lock:
+                    self._tracked.pop(req.r_id, None)
+                self.ownership_changed()
+                continue
             if err is not None:
                 if not isinstance(err, StoreUnavailable):
                     log.warning("%s: walk update of %s failed: %s", self.c_id, req.r_id, err)

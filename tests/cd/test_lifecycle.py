@@ -367,7 +367,7 @@ def test_the_tracker_walks_its_own_states_and_follows_moves(tmp_path: Path) -> N
     # cd0 is declared lost for one of them: the client moves it to cd1.
     store.reassign([reqs[0].r_id], new_c_id_p="cd1", epoch=2)
     clock.advance(10.0)
-    assert a.track_once() == 2  # it no longer walks the moved one (no refused write either)
+    assert a.track_once() == 2  # the moved one's write is refused (fence) and it is dropped
     assert b.track_once() == 1  # cd1 never wrote it: read once from the store, then walked
     moved = store.get(reqs[0].r_id)
     kept = store.get(reqs[1].r_id)
