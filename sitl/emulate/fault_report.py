@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import logging
 import statistics
 import time
 from collections.abc import Mapping, Sequence
@@ -20,6 +21,8 @@ from sitl.emulate.report import _events, _open_store, summary
 
 if TYPE_CHECKING:
     from sitl.emulate.fault_run import FaultRun
+
+log = logging.getLogger(__name__)
 
 
 def _stranded(request: Any, survivors: Sequence[str]) -> bool:
@@ -190,36 +193,52 @@ def failure_report(
     report["failover"] = failover
     # Written before the figures: a plot that fails must not take the measurement with it.
     (out / "report.json").write_text(json.dumps(report, indent=1))
-    figures = _figures(run, out)
+    figures, skipped = _figures(run, out)
     report.setdefault("figures", [])
     report["figures"] = [*report["figures"], *figures]
+    report["figure_errors"] = skipped
     (out / "report.json").write_text(json.dumps(report, indent=1))
     return report
 
 
-def _figures(run: FaultRun, out: Path) -> list[str]:
+def _figures(run: FaultRun, out: Path) -> tuple[list[str], list[str]]:
+    """Draw each replan's map; returns (paths drawn, ``"name: error"`` for each one skipped).
+
+    A figure that fails is skipped and named, and the next one is drawn. The LARGE run's
+    "Invalid bounding box" was the lock's ``timeout`` SIGTERM arriving during a draw: the
+    KeyboardInterrupt that ``run_emulation`` raises for it, inside matplotlib's C++
+    conversion of the clip box, comes out as that ValueError (docs/datastore.md).
+    """
     # deferred: loads PIL, matplotlib only when needed
     from sitl.scenarios.plots import plot_hover_map, plot_repartition_map
 
     paths: list[str] = []
+    skipped: list[str] = []
     if run.responder is None:
-        return paths
+        return paths, skipped
     for n, res in enumerate(run.responder.results, start=1):
-        if hasattr(res, "moved_m"):
-            p = plot_hover_map(
-                before=res.before,
-                after=res.after,
-                lost=res.lost,
-                perimeter=run.perimeter,
-                path=out / f"fig_hover_{n}_{'_'.join(res.lost)}.png",
-            )
-        else:
-            p = plot_repartition_map(
-                before=res.before,
-                after=res.parts,
-                lost=res.lost,
-                perimeter=run.perimeter,
-                path=out / f"fig_repartition_{n}_{'_'.join(res.lost)}.png",
-            )
+        hover = hasattr(res, "moved_m")
+        name = f"fig_{'hover' if hover else 'repartition'}_{n}_{'_'.join(res.lost)}.png"
+        try:
+            if hover:
+                p = plot_hover_map(
+                    before=res.before,
+                    after=res.after,
+                    lost=res.lost,
+                    perimeter=run.perimeter,
+                    path=out / name,
+                )
+            else:
+                p = plot_repartition_map(
+                    before=res.before,
+                    after=res.parts,
+                    lost=res.lost,
+                    perimeter=run.perimeter,
+                    path=out / name,
+                )
+        except Exception as exc:  # a figure is never worth the rest of the report
+            log.warning("figure %s skipped: %s: %s", name, type(exc).__name__, exc)
+            skipped.append(f"{name}: {type(exc).__name__}: {exc}")
+            continue
         paths.append(str(p))
-    return paths
+    return paths, skipped

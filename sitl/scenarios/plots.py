@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 
@@ -24,6 +25,11 @@ def _draw_perimeter(ax: Axes, perimeter: Perimeter | None) -> None:
         lons = [p[1] for p in ring]
         ax.fill(lons, lats, color="#f4a582", alpha=0.35, lw=0)
         ax.plot(lons, lats, color="#b2182b", lw=1.0, label="fire perimeter" if i == 0 else None)
+
+
+def _finite(pts: Sequence[LatLon]) -> list[LatLon]:
+    """The points with a finite latitude and longitude (NaN or inf cannot be placed)."""
+    return [p for p in pts if math.isfinite(p[0]) and math.isfinite(p[1])]
 
 
 def _finish(ax: Axes, title: str, path: str | Path, *, legend: bool = True) -> Path:
@@ -97,18 +103,26 @@ def plot_repartition_map(
     perimeter: Perimeter | None = None,
     title: str | None = None,
 ) -> Path:
-    """Each SD's unsurveyed waypoints before (thin) and after (thick) the re-partition."""
+    """Each SD's unsurveyed waypoints before (thin) and after (thick) the re-partition.
+
+    Points that cannot be placed (NaN or infinite) are left out and counted in the title; a
+    side with no waypoint says so.
+    """
     lost = set(lost)
+    unplaced = 0
     cmap = plt.get_cmap("tab20")
     fig, axes = plt.subplots(1, 2, figsize=(12, 6), sharex=True, sharey=True)
     names = sorted(set(before) | set(after))
     colors = {sd: cmap(i % 20) for i, sd in enumerate(names)}
     for ax, parts, label in ((axes[0], before, "before"), (axes[1], after, "after")):
         _draw_perimeter(ax, perimeter)
+        drawn = 0
         for sd in sorted(parts):
-            pts = parts[sd]
+            pts = _finite(parts[sd])
+            unplaced += len(parts[sd]) - len(pts)
             if not pts:
                 continue
+            drawn += len(pts)
             ax.scatter(
                 [p[1] for p in pts],
                 [p[0] for p in pts],
@@ -116,7 +130,12 @@ def plot_repartition_map(
                 color="black" if sd in lost else colors[sd],
                 label=f"{sd} ({len(pts)})" + (" lost" if sd in lost else ""),
             )
+        if not drawn:
+            ax.text(0.5, 0.5, "no unsurveyed waypoints", transform=ax.transAxes, ha="center")
         for sd, (lat, lon) in sorted((positions or {}).items()):
+            if not (math.isfinite(lat) and math.isfinite(lon)):
+                unplaced += 1
+                continue
             ax.scatter(
                 [lon],
                 [lat],
@@ -129,7 +148,8 @@ def plot_repartition_map(
         ax.set_title(label)
     # Beyond a dozen drones a per-drone legend covers the map: name only the lost ones then.
     if len(names) <= 12:
-        axes[0].legend(loc="best", fontsize=6, ncol=2)
+        if axes[0].get_legend_handles_labels()[0]:
+            axes[0].legend(loc="best", fontsize=6, ncol=2)
     else:
         handles, labels = axes[0].get_legend_handles_labels()
         keep = [(h, lab) for h, lab in zip(handles, labels, strict=True) if lab.endswith(" lost")]
@@ -141,7 +161,10 @@ def plot_repartition_map(
                 title=f"{len(names)} SDs, one colour each",
                 title_fontsize=7,
             )
-    fig.suptitle(
-        title or f"unsurveyed waypoints re-partitioned after losing {', '.join(sorted(lost))}"
+    text = title or (
+        f"unsurveyed waypoints re-partitioned after losing {', '.join(sorted(lost)) or 'none'}"
     )
+    if unplaced:
+        text += f" ({unplaced} points with no finite position not drawn)"
+    fig.suptitle(text)
     return _finish(axes[1], "after", path, legend=False)
