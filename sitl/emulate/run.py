@@ -24,6 +24,7 @@ through the fault run), :mod:`~sitl.emulate.launch` (vehicles and processes),
 from __future__ import annotations
 
 import contextlib
+import json
 import logging
 import os
 import signal
@@ -280,7 +281,10 @@ class Emulation:
 def run_emulation(cfg: EmulateConfig) -> dict[str, Any]:
     """Run the emulated fleet, write ``cfg.out``/report.json and figures; returns the report."""
 
+    signalled: list[int] = []
+
     def _term(signum: int, frame: object) -> None:
+        signalled.append(signum)
         raise KeyboardInterrupt(f"signal {signum}")
 
     # SIGTERM unwinds like Ctrl-C, so the fleet's processes are stopped, not orphaned.
@@ -290,7 +294,16 @@ def run_emulation(cfg: EmulateConfig) -> dict[str, Any]:
         else None
     )
     try:
-        return Emulation(cfg).run()
+        report = Emulation(cfg).run()
+        if signalled:
+            # The interrupt was swallowed on the way (a library turned it into an error that
+            # was caught): the report is kept, marked, and the run still ends as interrupted.
+            report["interrupted"] = f"signal {signalled[0]}"
+            out = Path(cfg.out) / "report.json"
+            if out.exists():
+                out.write_text(json.dumps(report, indent=1))
+            raise KeyboardInterrupt(report["interrupted"])
+        return report
     finally:
         if old is not None:
             signal.signal(signal.SIGTERM, old)
