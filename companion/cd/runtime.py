@@ -239,6 +239,8 @@ class CoordinatorProcess:
         st = self.status()
         tel = flight.telemetry() if flight is not None else None
         st["position"] = None if tel is None else [tel.lat_deg, tel.lon_deg, tel.alt_m]
+        # The base station's battery watch reads it (sitl.emulate.spares: CD handoffs).
+        st["battery_pct"] = -1.0 if tel is None else tel.battery_pct
         err = getattr(flight, "error", None)  # e.g. a preloaded mission that differs: not flown
         st["flight_error"] = None if err is None else f"{type(err).__name__}: {err}"
         return st

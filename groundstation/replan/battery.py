@@ -85,20 +85,32 @@ class RepartitionAnnounced:
 
 @dataclass
 class SparePool:
-    """Drones ready to launch, and those charging (ready again at a fleet time)."""
+    """Drones ready to launch, and those charging (ready again at a fleet time).
+
+    ``roles`` says what each spare can replace (an SD spare carries a camera, a CD spare the
+    coordinator's compute); a spare without a role there replaces either.
+    """
 
     ready: list[str] = field(default_factory=list)
     charging: dict[str, float] = field(default_factory=dict)
+    roles: dict[str, Role] = field(default_factory=dict)
 
-    def take(self, *, now_s: float) -> str | None:
+    def take(self, *, now_s: float, role: Role | None = None) -> str | None:
+        """The first ready spare that can replace a drone of ``role`` (any with None)."""
         for d, t in sorted(self.charging.items(), key=lambda kv: kv[1]):
             if t <= now_s:
                 del self.charging[d]
                 self.ready.append(d)
-        return self.ready.pop(0) if self.ready else None
+        for d in self.ready:
+            if role is None or self.roles.get(d, role) is role:
+                self.ready.remove(d)
+                return d
+        return None
 
-    def back(self, drone_id: str, *, ready_at_s: float) -> None:
+    def back(self, drone_id: str, *, ready_at_s: float, role: Role | None = None) -> None:
         self.charging[drone_id] = ready_at_s
+        if role is not None:
+            self.roles[drone_id] = role
 
 
 class BatteryWatch:
@@ -110,6 +122,7 @@ class BatteryWatch:
     base : where spares launch from (lat, lon).
     pool : the spare pool (size from the fleet config).
     speed_mps : spares' transit speed.
+    cd_speed_mps : a CD spare's transit speed (default ``speed_mps``).
     margin_s : extra time a handoff keeps before the reserve.
     charge_s : how long a drone that came home charges before it is a spare again.
     hover_endurance_s : per CD, the plan's hover budget from arrival (the model then uses it).
@@ -127,11 +140,13 @@ class BatteryWatch:
         charge_s: float = 3600.0,
         hover_endurance_s: Mapping[str, float] | None = None,
         window_s: float = WINDOW_S,
+        cd_speed_mps: float | None = None,
     ) -> None:
         self.airframe = airframe
         self.base = base
         self.pool = pool
         self.speed_mps = speed_mps
+        self.cd_speed_mps = speed_mps if cd_speed_mps is None else cd_speed_mps
         self.sd_speed_mps = sd_speed_mps
         self.margin_s = margin_s
         self.charge_s = charge_s
@@ -194,7 +209,8 @@ class BatteryWatch:
     def lead_s(self, drone_id: str) -> float:
         """A spare's time from the base to ``drone_id`` plus the margin."""
         pos = self.where.get(drone_id, self.base)
-        return haversine_m(*self.base, *pos) / self.speed_mps + self.margin_s
+        speed = self.cd_speed_mps if self.roles.get(drone_id) is Role.CD else self.speed_mps
+        return haversine_m(*self.base, *pos) / speed + self.margin_s
 
     def decide(
         self,
@@ -213,7 +229,7 @@ class BatteryWatch:
                 continue
             role = self.roles[d]
             wps = tuple((unflown or {}).get(d, ()))
-            spare = self.pool.take(now_s=now_s)
+            spare = self.pool.take(now_s=now_s, role=role)
             decision: SpareHandoff | RepartitionAnnounced
             if spare is not None:
                 decision = SpareHandoff(
@@ -228,7 +244,9 @@ class BatteryWatch:
                     else "unflown waypoints",
                     waypoints=wps,
                 )
-                self.pool.back(d, ready_at_s=now_s + est.time_to_reserve_s + self.charge_s)
+                self.pool.back(
+                    d, ready_at_s=now_s + est.time_to_reserve_s + self.charge_s, role=role
+                )
             else:
                 decision = RepartitionAnnounced(
                     old=d,

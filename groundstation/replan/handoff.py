@@ -65,6 +65,8 @@ class HandoffExecutor:
         missions follow it).
     home : ``home(drone_id)`` sends a drone home (RTL) over a direct link; without it the way
         home goes through ``sink`` (home, speed, RTL: an SD companion flies that as RTL now).
+    spare_cd_flies_itself : a spare CD's companion flies to the hover point its drone file
+        names once ``launch`` started it (the emulation); else ``sink`` uploads the hover mission.
     """
 
     base_latlon: LatLon
@@ -76,6 +78,7 @@ class HandoffExecutor:
     repartition: Callable[[str, Role], None] | None = None
     on_moved: Callable[[str, str, Sequence[LatLon]], None] | None = None
     home: Callable[[str], None] | None = None
+    spare_cd_flies_itself: bool = False
     sd_alt_m: float = 40.0
     cd_alt_m: float = 60.0
     sd_speed_mps: float = 5.0
@@ -151,14 +154,16 @@ class HandoffExecutor:
         point = self.hover.get(d.old)
         if point is None:
             raise KeyError(f"CD {d.old!r} has no known hover point")
-        items = cd_mission_items(
-            home_latlon=self.base_latlon,
-            hover_latlon=point,
-            alt_m=self.cd_alt_m,
-            speed_mps=self.cd_speed_mps,
-        )
-        self.run(self.sink.upload_and_start(d.spare, items))
+        if not self.spare_cd_flies_itself:
+            items = cd_mission_items(
+                home_latlon=self.base_latlon,
+                hover_latlon=point,
+                alt_m=self.cd_alt_m,
+                speed_mps=self.cd_speed_mps,
+            )
+            self.run(self.sink.upload_and_start(d.spare, items))
         moved = lost = 0
+        move_ms = 0.0
         if self.store is not None:
             open_rows = self.store.owned(c_id_p=d.old, statuses=list(OPEN_STATUSES))
             if open_rows:
@@ -171,9 +176,16 @@ class HandoffExecutor:
                     epoch=epoch,
                     clock=self.clock,
                 )
-                moved, lost = res.reassigned, res.lost
+                moved, lost, move_ms = res.reassigned, res.lost, res.rebalance_ms
         self.hover[d.spare] = self.hover.pop(d.old)
-        self._event("spare_on_station", d.spare, replaces=d.old, requests_moved=moved, lost=lost)
+        self._event(
+            "spare_on_station",
+            d.spare,
+            replaces=d.old,
+            requests_moved=moved,
+            lost=lost,
+            move_ms=round(move_ms, 1),
+        )
 
     def _send_home(self, drone: str, role: Role) -> None:
         alt = self.sd_alt_m if role is Role.SD else self.cd_alt_m

@@ -177,6 +177,14 @@ def add_emulate_args(
         help="the fleet's spare pool: SDs on the pad at the base, launched by the battery watch "
         "to take over a drone before its reserve (default 0; a --scenario: its own)",
     )
+    p.add_argument(
+        "--cd-spares",
+        type=number(lo=0, hi=16, integer=True, what="a spare-CD count"),
+        default=0,
+        help="CDs in the spare pool: one is started when a CD's battery nears its reserve, flies "
+        "to that CD's hover point and takes its open requests (ownership move); the old CD flies "
+        "home and leaves the fleet (default 0)",
+    )
 
     add_fault_args(p)
     p.add_argument(
@@ -214,8 +222,12 @@ def config_from_args(args: argparse.Namespace) -> Any:
         spares = preset(args.scenario).spares if getattr(args, "scenario", None) else 0
     if not 0 <= spares <= 64:
         raise InputError(f"--spares {spares}: the pool holds 0 to 64 spare SDs")
+    cd_spares = int(getattr(args, "cd_spares", 0) or 0)
+    if not 0 <= cd_spares <= 16:
+        raise InputError(f"--cd-spares {cd_spares}: the pool holds 0 to 16 spare CDs")
     return EmulateConfig(
         spares=spares,
+        cd_spares=cd_spares,
         faults=faults,
         heartbeat_interval_s=hb,
         fire=args.fire,

@@ -94,6 +94,10 @@ def start_vehicles(
         VehicleConfig(sysid=len(configs) + i + 1, home=pad_latlon(plan), cruise_speed_mps=cfg.sd_speed_mps, seed=cfg.seed)
         for i in range(len(spares))
     ]  # fmt: skip
+    configs += [  # the pool's CDs, after its SDs
+        VehicleConfig(sysid=len(configs) + i + 1, home=pad_latlon(plan), seed=cfg.seed)
+        for i in range(cfg.cd_spares)
+    ]
     emu.sitl = SitlFleet(configs=configs, clock=clock, base_port=0).start()
     spec = cfg.extra.get("autopilot")
     real_ids: list[str] = []

@@ -86,6 +86,7 @@ class EmulateConfig:
     spares: int = (
         0  # the fleet's spare pool: SDs on the pad for battery handoffs (sitl.emulate.spares)
     )
+    cd_spares: int = 0  # CDs on the pad for battery handoffs (hover point and requests)
     car_share: float = 0.8  # requests by car (sitl.evacuate: the Camp Fire was mostly by car)
     serial_sd: int = (
         0  # this many SDs talk MAVLink over a pty serial device (sitl.emulate.serialpty)
@@ -155,8 +156,9 @@ class Emulation:
 
     def store_uri(self, c_id: str) -> str:
         """The request store coordinator ``c_id`` writes."""
-        if self.cfg.store == "sqlite" and self.cfg.faults:
-            # Failover needs the lost CD's rows: all CDs share one file (the replicated store's stand-in).
+        if self.cfg.store == "sqlite" and (self.cfg.faults or self.cfg.cd_spares):
+            # Failover (and a CD handoff) needs the old CD's rows: all CDs share one file (the
+            # replicated store's stand-in).
             return f"sqlite:{self.out / 'store' / 'fleet.sqlite'}"
         if self.cfg.store == "sqlite":
             # One file per CD: each CD hosts its own store, as each hosts a DataNode in the paper.
@@ -198,7 +200,7 @@ class Emulation:
             cfg.extra["t0_wall_s"] = clock.wall()  # the fire timeline's start, for outcomes
             self.wiring.start(self, prep, fleet, t0_s=t_fleet0)
             sd_procs = fleet.sd_procs  # the pool's spares join as they launch
-            if cfg.spares:  # battery watch and handoffs
+            if cfg.spares or cfg.cd_spares:  # battery watch and handoffs
                 # deferred: loads cryptography, grpc, pymavlink, ... only when needed
                 from sitl.emulate.spares import start_spare_run
 

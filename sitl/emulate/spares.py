@@ -12,6 +12,19 @@ mission item) into :class:`~groundstation.replan.battery.BatteryWatch`. A handof
 * the loss responder's missions follow (the spare owns those waypoints), so a later loss
   re-partitions what is really left.
 
+With ``cd_spares = M`` (``--cd-spares``) the pool holds M CD vehicles on the pad as well, and
+the watch reads the CDs' status too (``battery_pct``, position, from their autopilots). A CD
+handoff due:
+
+* the spare CD's companion process is started (its own drone file, the old CD's hover point,
+  the shared store), takes off from the pad and flies there;
+* the old CD's open requests move to it at once by the failover's ownership move (one batch
+  under a fencing epoch above theirs: a late write of the old CD is refused);
+* once the spare is due there, the base station switches the old CD's vehicle to RTL over its
+  own link: the old CD's companion sees a mode change it did not command and leaves the fleet
+  (``companion.fleet.failsafe``), which the base station takes as the handoff it planned, not
+  a loss.
+
 With the pool empty, the re-partition among the survivors is announced at once and
 carried out when the drone must turn home. A drone whose battery *failed* (a ``battery``
 fault: the autopilot reports the pack FAILED and lands) is a loss, not a handoff: the loss
@@ -36,12 +49,13 @@ from groundstation.replan.battery import (
     SpareHandoff,
     SparePool,
 )
-from groundstation.replan.handoff import HandoffExecutor
+from groundstation.replan.handoff import HandoffExecutor, home_items
 from groundstation.replan.waypoints import unflown
 from missions.clock import Clock
 from missions.energy import Airframe
-from missions.plan_items import sd_mission_items
-from sitl.emulate.drone_files import run_args, write_sd_files
+from missions.geodesy import haversine_m
+from missions.plan_items import CD_SPEED_MPS, sd_mission_items
+from sitl.emulate.drone_files import run_args, write_cd_file, write_sd_files
 from sitl.emulate.launch import IMAGES_DIR, THERMAL_IMAGES_DIR, drone_common
 from sitl.emulate.procs import cli_args, wait_file
 
@@ -52,12 +66,20 @@ POLL_S = 4.0  # fleet s between battery reads
 # A spare's time from the decision to its takeoff (companion boot, mission upload, arming),
 # on top of its transit: what the watch keeps before the old drone's reserve.
 SPARE_MARGIN_S = 300.0
-TIMES = ("t_s", "at_s", "arrives_at_s")  # the events' fleet-clock fields
+TIMES = ("t_s", "at_s", "arrives_at_s")
+ON_STATION_M = (
+    30.0  # a CD this close to its hover point is on station  # the events' fleet-clock fields
+)
 
 
 def spare_ids(n_sd: int, spares: int) -> list[str]:
     """The pool's SD ids, after the planned SDs' (``sd{n_sd}``...)."""
     return [f"sd{n_sd + i}" for i in range(spares)]
+
+
+def cd_spare_ids(n_cd: int, cd_spares: int) -> list[str]:
+    """The pool's CD ids, after the planned CDs' (``cd{n_cd}``...)."""
+    return [f"cd{n_cd + i}" for i in range(cd_spares)]
 
 
 class SpareRun:
@@ -72,6 +94,13 @@ class SpareRun:
     fault_run : the emulation's :class:`~sitl.emulate.fault_run.FaultRun` (its responder,
         sink, schedule and killed set).
     end_fleet_s : the fleet time (``clock.monotonic()``) the survey ends.
+    cd_spares : the pool's CD ids (vehicles on the pad).
+    start_cd_spare : ``start_cd_spare(cd_id, hover_latlon)`` starts a spare CD's companion
+        process (flying to ``hover_latlon``) and returns once it serves.
+    cd_status_files : CD -> its status file (position, ``battery_pct``).
+    hover : CD -> hover point (the plan's).
+    store : the request store the CDs share (a CD handoff moves rows in it).
+    rtl : ``rtl(cd_id)`` switches that CD's vehicle to RTL (the base station's own link).
     """
 
     def __init__(
@@ -90,8 +119,18 @@ class SpareRun:
         sd_speed_mps: float = 5.0,
         margin_s: float = SPARE_MARGIN_S,
         poll_s: float = POLL_S,
+        cd_spares: Sequence[str] = (),
+        start_cd_spare: Callable[[str, LatLon], None] | None = None,
+        cd_status_files: Mapping[str, Path] | None = None,
+        hover: Mapping[str, LatLon] | None = None,
+        store: Any = None,
+        rtl: Callable[[str], None] | None = None,
     ) -> None:
         self.spares = list(spares)
+        self.cd_spares = list(cd_spares)
+        self.start_cd_spare = start_cd_spare
+        self.cd_status_files = dict(cd_status_files or {})
+        self.rtl = rtl
         self.start_spare = start_spare
         self.status_files = status_files  # shared: the spares' files are added as they start
         self.fr = fault_run
@@ -102,9 +141,13 @@ class SpareRun:
         self.watch = BatteryWatch(
             airframe=airframe or Airframe(),
             base=base_latlon,
-            pool=SparePool(ready=list(spares)),
+            pool=SparePool(
+                ready=[*spares, *cd_spares],
+                roles={**dict.fromkeys(spares, Role.SD), **dict.fromkeys(cd_spares, Role.CD)},
+            ),
             speed_mps=sd_speed_mps,
             sd_speed_mps=sd_speed_mps,
+            cd_speed_mps=CD_SPEED_MPS,
             margin_s=margin_s,
         )
         self.launched: dict[str, float] = {}  # spare -> fleet s it started
@@ -118,6 +161,10 @@ class SpareRun:
             on_moved=self._moved,
             sd_speed_mps=sd_speed_mps,
             events_path=out / "events" / "handoffs.jsonl",
+            store=store,
+            hover=dict(hover or {}),
+            home=self._home,
+            spare_cd_flies_itself=True,
         )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._loop, name="spare-pool", daemon=True)
@@ -131,15 +178,42 @@ class SpareRun:
     def stop(self) -> None:
         self._stop.set()
         self._thread.join(timeout=10)
+        if self.executor.store is not None:
+            self.executor.store.close()
 
     # ------------------------------------------------------------------ hooks of the executor
     def _launch(self, spare: str, role: Role) -> None:
-        if role is not Role.SD:
-            raise ValueError(f"the emulation's pool holds SDs only, not a {role.value}")
+        if role is Role.CD:
+            old = next(
+                d.old
+                for d in self.watch.decided.values()
+                if isinstance(d, SpareHandoff) and d.spare == spare
+            )
+            if self.start_cd_spare is None:
+                raise ValueError(f"{spare}: this run cannot start a spare CD")
+            self.start_cd_spare(spare, self.executor.hover[old])
+            self.launched[spare] = self.clock.monotonic()
+            self.handed_off[old] = spare
+            r = self.fr.responder
+            if r is not None and old in r.hover:  # a later CD loss re-plans with the spare
+                r.hover[spare] = r.hover.pop(old)
+            return
         left_s = max(60.0, self.end_fleet_s - self.clock.monotonic())
         target = self.start_spare(spare, left_s)
         self.fr.sink.targets[spare] = target
         self.launched[spare] = self.clock.monotonic()
+
+    def _home(self, drone: str) -> None:
+        """Send ``drone`` home: a CD over the base station's own link (RTL), an SD by its
+        companion (home, speed, RTL)."""
+        if drone in self.cd_status_files:
+            if self.rtl is None:
+                raise ValueError(f"{drone}: this run cannot send a CD home")
+            self.rtl(drone)
+            return
+        ex = self.executor
+        items = home_items(base_latlon=ex.base_latlon, alt_m=ex.sd_alt_m, speed_mps=ex.sd_speed_mps)
+        ex.run(self.fr.sink.upload_and_start(drone, items))
 
     def _moved(self, old: str, spare: str, waypoints: Sequence[LatLon]) -> None:
         self.handed_off[old] = spare
@@ -184,7 +258,7 @@ class SpareRun:
         now = self.clock.monotonic()
         if not waypoints:
             return None
-        spare = self.watch.pool.take(now_s=now)
+        spare = self.watch.pool.take(now_s=now, role=Role.SD)
         if spare is None:
             return None
         d = SpareHandoff(
@@ -223,9 +297,32 @@ class SpareRun:
                 out.update(json.loads(p.read_text()).get("drones", {}))
         return out
 
+    def _observe_cds(self, *, now: float, failed: set[str]) -> None:
+        """The CDs' batteries, from their status files (their autopilots' BATTERY_STATUS)."""
+        for cd, path in list(self.cd_status_files.items()):
+            if cd in failed or cd in self.handed_off:
+                continue
+            try:
+                s = json.loads(path.read_text())
+            except (OSError, ValueError):
+                continue
+            pos = s.get("position")
+            point = self.executor.hover.get(cd)
+            if not pos or point is None:
+                continue
+            self.watch.observe(
+                cd,
+                role=Role.CD,
+                t_s=now,
+                battery_pct=float(s.get("battery_pct", -1.0)),
+                position=(float(pos[0]), float(pos[1])),
+                on_station=haversine_m(float(pos[0]), float(pos[1]), *point) < ON_STATION_M,
+            )
+
     def tick(self) -> None:
         now = self.clock.monotonic()
         failed = self._failed()
+        self._observe_cds(now=now, failed=failed)
         self.watch.forget(d for d in list(self.watch.samples) if d in failed)
         r = self.fr.responder
         missions: Mapping[str, Any] = r.missions if r is not None else {}
@@ -270,18 +367,61 @@ class SpareRun:
             if spent > 5.0:
                 log.warning("battery watch tick took %.1f s", spent)
 
+    def _from_hover_m(self, spare: str, old: str) -> float | None:
+        """How far the spare CD last was from the hover point it took over (m)."""
+        pos = self.watch.where.get(spare)
+        point = self.executor.hover.get(spare)
+        if pos is None or point is None:
+            return None
+        return round(haversine_m(*pos, *point), 1)
+
     def summary(self) -> dict[str, Any]:
         """``report.json``'s ``handoffs``."""
+        events = [  # fleet s since the survey started, as ``failures``
+            {**e, **{k: round(float(e[k]) - self.t0_s, 1) for k in TIMES if k in e}}
+            for e in self.executor.events
+        ]
         return {
             "pool": self.spares,
+            "cd_pool": self.cd_spares,
+            "cds": [
+                {**h, "spare_from_hover_m": self._from_hover_m(h["spare"], h["old"])}
+                for h in cd_handoffs(events)
+            ],
             "launched": sorted(self.launched),
             "handed_off": dict(self.handed_off),
-            "events": [  # fleet s since the survey started, as ``failures``
-                {**e, **{k: round(float(e[k]) - self.t0_s, 1) for k in TIMES if k in e}}
-                for e in self.executor.events
-            ],
+            "events": events,
             "errors": list(self.executor.errors),
         }
+
+
+def cd_handoffs(events: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """One entry per CD handoff of ``events``: who replaced whom, when it was decided
+    (fleet s), how many open requests moved and how long from the decision to the move
+    (the spare's process start included), and when the old CD was sent home."""
+    out = []
+    for e in events:
+        if e["event"] != "handoff" or e.get("role") != Role.CD.value:
+            continue
+        old, spare = e["drone"], e["spare"]
+        on = next(
+            (x for x in events if x["event"] == "spare_on_station" and x.get("replaces") == old),
+            None,
+        )
+        home = next((x for x in events if x["event"] == "home" and x["drone"] == old), None)
+        out.append(
+            {
+                "old": old,
+                "spare": spare,
+                "decided_at_s": e["t_s"],
+                "requests_moved": None if on is None else on["requests_moved"],
+                "lost": None if on is None else on["lost"],
+                "moved_after_s": None if on is None else round(on["t_s"] - e["t_s"], 1),
+                "move_ms": None if on is None else on.get("move_ms"),
+                "old_sent_home_at_s": None if home is None else home["t_s"],
+            }
+        )
+    return out
 
 
 def join_fleet_files(
@@ -354,8 +494,32 @@ def start_spare_run(
         join_fleet_files(out=emu.out, sd=sd, target=target, route=fr.route)  # the CDs beat it
         return target
 
+    cd_spares = cd_spare_ids(n_cd, cfg.cd_spares)
+    cd_index = {cd: n_sd + n_cd + len(spares) + i for i, cd in enumerate(cd_spares)}
+    index_of = {
+        **{cd: n_sd + i for i, cd in enumerate(prep.cd_ids)},
+        **cd_index,
+    }
+    store = None
+    if cd_spares:
+        # deferred: the store's driver loads only with a CD spare
+        from companion.store import open_store
+
+        store = open_store(emu.store_uri("bs"))  # the CDs' shared store (see Emulation.store_uri)
+
+    def start_cd_spare(cd: str, hover: LatLon) -> None:
+        start_cd_process(emu, prep, fleet, cd=cd, hover=hover, vehicle=cd_index[cd])
+
     run = SpareRun(
         spares=spares,
+        cd_spares=cd_spares,
+        start_cd_spare=start_cd_spare,
+        cd_status_files={  # the CDs are watched only while the pool holds a CD
+            cd: emu.out / "status" / f"{cd}.json" for cd in [*prep.cd_ids, *cd_spares] if cd_spares
+        },
+        hover=dict(prep.plan.cd_hover),
+        store=store,
+        rtl=lambda cd: emu.sitl.rtl(index_of[cd]),
         start_spare=start_spare,
         status_files=fr.sd_status_files,
         fault_run=fr,
@@ -368,3 +532,40 @@ def start_spare_run(
     )
     fr.replace_failsafe = run.replace_failsafe  # a failsafe'd SD gets a spare while one is ready
     return run.start()
+
+
+def start_cd_process(
+    emu: Any, prep: Any, fleet: Any, *, cd: str, hover: LatLon, vehicle: int
+) -> str:
+    """Start spare CD ``cd``'s companion process from its drone file, as the planned CDs'
+    (:func:`sitl.emulate.launch.start_cds`), on SITL vehicle ``vehicle``; it takes off from
+    the pad and flies to ``hover``. Returns its Coordinator address once it serves."""
+    cfg = emu.cfg
+    fr = emu.wiring.fault_run
+    peers = emu.wiring.fleet_file(emu.out, cd)
+    # Its own view for now: itself and the SDs it beats (the others' views are not joined).
+    fr.write_fleet_file(peers, cd=cd, cds={cd: "127.0.0.1:0"}, sds=dict(fr.sink.targets))
+    cd_file = write_cd_file(
+        emu.out,
+        cd=cd,
+        mavlink_url=emu.sitl.vehicles[vehicle].url,
+        system_id=vehicle + 1,
+        store_uri=emu.store_uri(cd),
+        groundmap=prep.groundmap_path,
+        safe_zones=prep.safe_zones_path,
+        fire=cfg.fire,
+        at=cfg.at,
+        planner=cfg.planner,
+        car_share=cfg.car_share,
+        hover=hover,
+        base_station=emu.wiring.route(cd, "bs", fleet.bs_target),
+        peers_file=str(peers),
+        heartbeat_interval_s=cfg.heartbeat_interval_s,
+        certs_dir=str(prep.certs) if prep.certs else None,
+        status_dir=emu.out / "status",
+        events=str(emu.out / "events" / f"{cd}.jsonl"),
+        common=drone_common(emu),
+    )
+    proc = emu.spawn(cd, cli_args(*run_args([cd_file])))
+    port = wait_file(emu.out / "status" / f"{cd}.port", [proc], 180).strip()
+    return f"127.0.0.1:{port}"

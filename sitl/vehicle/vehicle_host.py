@@ -48,6 +48,7 @@ from sitl.vehicle.channels import MAX_TCP_BACKLOG_BYTES, Channel, TcpChannel, Ud
 from sitl.vehicle.config import VehicleConfig
 from sitl.vehicle.control import ControlPort, answer
 from sitl.vehicle.errors import SitlError
+from sitl.vehicle.modes import RTL
 
 
 class SitlVehicle:
@@ -375,6 +376,14 @@ class SitlFleet:
                 return True
             time.sleep(poll_s)
         return predicate()
+
+    def rtl(self, index: int) -> None:
+        """Switch vehicle ``index`` to RTL now: the base station's command over its own
+        telemetry link (its companion sees a mode change it did not command)."""
+        sv = self.vehicle_at(index)
+        with self._lock:
+            sv.vehicle.set_mode(RTL, self.clock.monotonic())
+        self.wake()
 
     def vehicle_at(self, index: int) -> SitlVehicle:
         """Vehicle ``index``; :class:`FaultError` names the valid range."""

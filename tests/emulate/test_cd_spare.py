@@ -1,0 +1,68 @@
+"""A CD whose pack runs low is replaced by a spare CD from the pool, in a real emulation.
+
+Real processes (base station, CDs, SD processes, the spare CD's companion started mid-run
+from its drone file), SITL vehicles drained by the energy model, one shared SQLite store and
+the failover's ownership move: the spare ends owning the old CD's open requests, the old CD
+flies home and leaves the fleet, nothing is lost and no loss is declared.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from companion.store import open_store
+from companion.store.base import RequestStatus
+from sitl.emulate.run import EmulateConfig, run_emulation
+
+OPEN = (RequestStatus.PENDING, RequestStatus.ACTIVE)
+
+
+@pytest.mark.slow
+def test_a_low_cd_hands_its_requests_to_a_spare_cd(tmp_path: Path) -> None:
+    out = tmp_path / "em"
+    cfg = EmulateConfig(
+        fire="paradise",
+        at="07:45",
+        fleet="3+4",
+        duration_s=900.0,
+        max_time_s=960.0,
+        speedup=40.0,
+        ignore_energy=True,
+        out=str(out),
+        cd_spares=1,
+        # cd1 (a heartbeat server) drops to 50 %: 740 s of hover to its reserve, less than
+        # a spare's lead (transit from the base + the margin); above the autopilot's failsafe.
+        faults=["drain:cd1@10=50"],
+    )
+    report = run_emulation(cfg)
+    ho = report["handoffs"]
+    assert not ho["errors"], ho
+    (h,) = ho["cds"]
+    assert (h["old"], h["spare"]) == ("cd1", "cd3"), ho
+    assert h["requests_moved"] > 0 and h["lost"] == 0, ho
+    assert h["old_sent_home_at_s"] is not None, ho
+    kinds = [(e["event"], e["drone"]) for e in ho["events"]]
+    assert ("spare_on_station", "cd3") in kinds and ("home", "cd1") in kinds
+    # The spare owns what moved (under a higher epoch); the old CD owns nothing open.
+    store = open_store(f"sqlite:{out / 'store' / 'fleet.sqlite'}")
+    try:
+        rows = store.list()
+    finally:
+        store.close()
+    assert sum(r.c_id_p == "cd3" for r in rows) >= h["requests_moved"]
+    assert not [r.r_id for r in rows if r.c_id_p == "cd1" and r.status in OPEN]
+    # The spare flew to cd1's hover point; cd1 left the fleet (RTL), not lost.
+    plan = json.loads((out / "plan.json").read_text())
+    st3 = json.loads((out / "status" / "cd3.json").read_text())
+    st1 = json.loads((out / "status" / "cd1.json").read_text())
+    assert st1["left_fleet"] is not None, st1
+    assert st3["position"] is None or abs(st3["position"][0] - plan["cd_hover"]["cd1"][0]) < 5e-4
+    assert report["requests"]["lost"] == 0
+    fo = report.get("failover", {})
+    assert not [p for p in fo.get("replans", []) if "cd1" in p.get("lost", [])], fo
+    assert all(f.get("detected_after_s") is None for f in report.get("failures", [])), report[
+        "failures"
+    ]
