@@ -198,6 +198,11 @@ class BatteryWatch:
             planned_left_s = self.hover_endurance_s[drone_id] - (t_now - self.arrived_s[drone_id])
             model_s = min(model_s, max(0.0, planned_left_s))
         measured_s = None
+        if role is Role.CD:
+            # A CD's climb and transit draw more than its hover: only on-station samples
+            # predict the hover drain (none yet: the model alone).
+            since = self.arrived_s.get(drone_id, float("inf"))
+            q = deque(s for s in q if s[0] >= since)
         if len(q) >= 3 and q[-1][0] - q[0][0] >= MIN_SPAN_S:
             t = np.array([s[0] for s in q])
             p = np.array([s[1] for s in q])

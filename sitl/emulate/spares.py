@@ -310,13 +310,16 @@ class SpareRun:
             point = self.executor.hover.get(cd)
             if not pos or point is None:
                 continue
+            lat, lon, alt_m = (float(x) for x in pos[:3])
             self.watch.observe(
                 cd,
                 role=Role.CD,
                 t_s=now,
                 battery_pct=float(s.get("battery_pct", -1.0)),
-                position=(float(pos[0]), float(pos[1])),
-                on_station=haversine_m(float(pos[0]), float(pos[1]), *point) < ON_STATION_M,
+                position=(lat, lon),
+                # over its point and up at the hover altitude: the climb is not the hover drain
+                on_station=haversine_m(lat, lon, *point) < ON_STATION_M
+                and alt_m >= self.executor.cd_alt_m - ON_STATION_M / 6,
             )
 
     def tick(self) -> None:

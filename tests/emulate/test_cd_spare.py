@@ -33,9 +33,10 @@ def test_a_low_cd_hands_its_requests_to_a_spare_cd(tmp_path: Path) -> None:
         ignore_energy=True,
         out=str(out),
         cd_spares=1,
-        # cd1 (a heartbeat server) drops to 50 %: 740 s of hover to its reserve, less than
-        # a spare's lead (transit from the base + the margin); above the autopilot's failsafe.
-        faults=["drain:cd1@10=50"],
+        # cd1 (a heartbeat server, hovering 8 km out) drops to 60 %: ~990 s of hover to its
+        # reserve, less than a spare's lead (800 s of transit + the margin), so the watch
+        # decides at once; the autopilot's own low-battery RTL (22 %) comes after the run.
+        faults=["drain:cd1@10=60"],
     )
     report = run_emulation(cfg)
     ho = report["handoffs"]
@@ -54,12 +55,14 @@ def test_a_low_cd_hands_its_requests_to_a_spare_cd(tmp_path: Path) -> None:
         store.close()
     assert sum(r.c_id_p == "cd3" for r in rows) >= h["requests_moved"]
     assert not [r.r_id for r in rows if r.c_id_p == "cd1" and r.status in OPEN]
-    # The spare flew to cd1's hover point; cd1 left the fleet (RTL), not lost.
-    plan = json.loads((out / "plan.json").read_text())
-    st3 = json.loads((out / "status" / "cd3.json").read_text())
+    # The spare is on its way to cd1's hover point (8 km from the pad); cd1 was sent home by
+    # the base station and left the fleet, not lost.
+    assert h["spare_from_hover_m"] is not None and h["spare_from_hover_m"] < 4000.0, h
     st1 = json.loads((out / "status" / "cd1.json").read_text())
     assert st1["left_fleet"] is not None, st1
-    assert st3["position"] is None or abs(st3["position"][0] - plan["cd_hover"]["cd1"][0]) < 5e-4
+    assert (
+        "mode RTL" in st1["left_fleet"]["reason"] and "Battery" not in st1["left_fleet"]["reason"]
+    )
     assert report["requests"]["lost"] == 0
     fo = report.get("failover", {})
     assert not [p for p in fo.get("replans", []) if "cd1" in p.get("lost", [])], fo
