@@ -76,6 +76,7 @@ def hosted_together(configs: list[DroneConfig]) -> Any:
         sd_ids=ids,
         mavlink_urls={c.id: c.mavlink.url for c in configs if c.mavlink},
         coordinators=coords,
+        coordinators_file=first.coordinators_file,
         frames_dir=labelled[0] if labelled else "",
         # The camera's spectrum picks the model (thermal or RGB); its rate paces the frames.
         camera=first.camera.spectrum if first.camera else "rgb",

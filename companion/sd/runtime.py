@@ -11,6 +11,7 @@ The process waits for a mission (``AssignMission`` from the base station, or
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import signal
@@ -71,7 +72,35 @@ class SdConfig:
     car_share: float | None = (
         None  # requests by car (drawn from the rID, sent with it); None: none sent
     )
+    # Re-read when it changes: a CD started mid-run (a spare) is sent to from then on.
+    coordinators_file: str | None = None
     extra: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class CoordinatorsFollower:
+    """The coordinators file (:func:`load_coordinators`) as rewritten: :meth:`poll` returns
+    the new list when its modification time changed, else None (and None for a file being
+    rewritten or gone: read it again next turn)."""
+
+    path: Path
+    mtime_ns: int = 0
+
+    def __post_init__(self) -> None:
+        with contextlib.suppress(OSError):
+            self.mtime_ns = self.path.stat().st_mtime_ns
+
+    def poll(self) -> list[CoordinatorPeer] | None:
+        try:
+            mtime = self.path.stat().st_mtime_ns
+            if mtime == self.mtime_ns:
+                return None
+            peers = load_coordinators(self.path)
+        except (OSError, InputError) as exc:
+            log.debug("coordinators file %s: %s", self.path, exc)
+            return None
+        self.mtime_ns = mtime
+        return peers
 
 
 def _mode_drawer(car_share: float | None) -> Callable[[str], str] | None:
@@ -286,7 +315,17 @@ class ServiceDroneProcess:
             )
             t.start()
             self._threads.append(t)
+        follow = (
+            CoordinatorsFollower(Path(self.cfg.coordinators_file))
+            if self.cfg.coordinators_file
+            else None
+        )
         while any(t.is_alive() for t in self._threads) and not self._stop.is_set():
+            peers = follow.poll() if follow is not None else None
+            if peers is not None:
+                log.info("coordinators now %s", [c.c_id for c in peers])
+                for d in self.drones.values():
+                    d.set_coordinators(peers)
             for d in self.drones.values():
                 try:
                     d.check_autopilot()  # a failsafe RTL/LAND: stop surveying, tell the base

@@ -95,8 +95,9 @@ class SpareRun:
         sink, schedule and killed set).
     end_fleet_s : the fleet time (``clock.monotonic()``) the survey ends.
     cd_spares : the pool's CD ids (vehicles on the pad).
-    start_cd_spare : ``start_cd_spare(cd_id, hover_latlon)`` starts a spare CD's companion
-        process (flying to ``hover_latlon``) and returns once it serves.
+    start_cd_spare : ``start_cd_spare(cd_id, old_cd, hover_latlon)`` starts a spare CD's
+        companion process (flying to ``hover_latlon``) in ``old_cd``'s place and returns once
+        it serves.
     cd_status_files : CD -> its status file (position, ``battery_pct``).
     hover : CD -> hover point (the plan's).
     store : the request store the CDs share (a CD handoff moves rows in it).
@@ -120,7 +121,7 @@ class SpareRun:
         margin_s: float = SPARE_MARGIN_S,
         poll_s: float = POLL_S,
         cd_spares: Sequence[str] = (),
-        start_cd_spare: Callable[[str, LatLon], None] | None = None,
+        start_cd_spare: Callable[[str, str, LatLon], None] | None = None,
         cd_status_files: Mapping[str, Path] | None = None,
         hover: Mapping[str, LatLon] | None = None,
         store: Any = None,
@@ -191,7 +192,7 @@ class SpareRun:
             )
             if self.start_cd_spare is None:
                 raise ValueError(f"{spare}: this run cannot start a spare CD")
-            self.start_cd_spare(spare, self.executor.hover[old])
+            self.start_cd_spare(spare, old, self.executor.hover[old])
             self.launched[spare] = self.clock.monotonic()
             self.handed_off[old] = spare
             r = self.fr.responder
@@ -447,6 +448,31 @@ def join_fleet_files(
     return done
 
 
+def swap_coordinator(
+    *, out: Path, old: str, new: str, target: str, route: Callable[[str, str, str], str]
+) -> list[Path]:
+    """CD ``new`` takes ``old``'s place (its hover point) in every SD process's coordinators
+    file, routed from each (``route(src, dst, target)``); the SD processes follow the rewrite
+    (``companion.sd.runtime.CoordinatorsFollower``) and send to ``new`` from then on."""
+    done = []
+    for path in [out / "coordinators.json", *sorted((out / "status").glob("coordinators-*.json"))]:
+        if not path.exists():
+            continue
+        src = path.stem.removeprefix("coordinators-")
+        peers = json.loads(path.read_text())
+        at = next((c for c in peers if c["c_id"] == old), None)
+        if at is None:
+            continue
+        dst = route(src, new, target) if path.name != "coordinators.json" else target
+        peers = [c for c in peers if c["c_id"] not in (old, new)]
+        peers.append({**at, "c_id": new, "target": dst})
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps(peers))
+        tmp.replace(path)
+        done.append(path)
+    return done
+
+
 def pad_latlon(plan: Any) -> LatLon:
     """Where the pool waits: the base (else the first CD's hover point)."""
     base = plan.base_latlon or next(iter(plan.cd_hover.values()))
@@ -510,8 +536,10 @@ def start_spare_run(
 
         store = open_store(emu.store_uri("bs"))  # the CDs' shared store (see Emulation.store_uri)
 
-    def start_cd_spare(cd: str, hover: LatLon) -> None:
-        start_cd_process(emu, prep, fleet, cd=cd, hover=hover, vehicle=cd_index[cd])
+    def start_cd_spare(cd: str, old: str, hover: LatLon) -> None:
+        target = start_cd_process(emu, prep, fleet, cd=cd, hover=hover, vehicle=cd_index[cd])
+        # The SDs send to the spare from now on, not to the CD it replaces (same point).
+        swap_coordinator(out=emu.out, old=old, new=cd, target=target, route=fr.route)
 
     run = SpareRun(
         spares=spares,

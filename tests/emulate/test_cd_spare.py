@@ -3,7 +3,8 @@
 Real processes (base station, CDs, SD processes, the spare CD's companion started mid-run
 from its drone file), SITL vehicles drained by the energy model, one shared SQLite store and
 the failover's ownership move: the spare ends owning the old CD's open requests, the old CD
-flies home and leaves the fleet, nothing is lost and no loss is declared.
+flies home and leaves the fleet, the SDs send to the spare, nothing is lost and no loss is
+declared.
 """
 
 from __future__ import annotations
@@ -58,6 +59,11 @@ def test_a_low_cd_hands_its_requests_to_a_spare_cd(tmp_path: Path) -> None:
     # The spare is on its way to cd1's hover point (8 km from the pad); cd1 was sent home by
     # the base station and left the fleet, not lost.
     assert h["spare_from_hover_m"] is not None and h["spare_from_hover_m"] < 4000.0, h
+    # The SDs learnt the spare in cd1's place and sent it requests of their own.
+    coords = json.loads((out / "status" / "coordinators-sdp0.json").read_text())
+    assert {c["c_id"] for c in coords} == {"cd0", "cd2", "cd3"}
+    st3 = json.loads((out / "status" / "cd3.json").read_text())
+    assert st3["received"] > 0, st3
     st1 = json.loads((out / "status" / "cd1.json").read_text())
     assert st1["left_fleet"] is not None, st1
     assert (
