@@ -182,35 +182,58 @@ def start_base_station(emu: Emulation, prep: Prepared, fallback: Any) -> str:
     return emu.wiring.start_base_station(spawn=spawn, log_path=log_path, fallback=fallback)
 
 
+def cd_drone_file(
+    emu: Emulation,
+    prep: Prepared,
+    *,
+    cd: str,
+    mavlink_url: str,
+    system_id: int,
+    hover: tuple[float, float],
+    bs_target: str,
+) -> Path:
+    """CD ``cd``'s drone file (``OUT/drones/<cd>.toml``), as on a Jetson (companion.deploy)."""
+    cfg = emu.cfg
+    return write_cd_file(
+        emu.out,
+        cd=cd,
+        mavlink_url=mavlink_url,
+        system_id=system_id,
+        store_uri=emu.store_uri(cd),
+        groundmap=prep.groundmap_path,
+        safe_zones=prep.safe_zones_path,
+        fire=cfg.fire,
+        at=cfg.at,
+        planner=cfg.planner,
+        car_share=cfg.car_share,
+        hover=hover,
+        base_station=emu.wiring.route(cd, "bs", bs_target),
+        peers_file=str(emu.wiring.fleet_file(emu.out, cd)),
+        heartbeat_interval_s=cfg.heartbeat_interval_s,
+        certs_dir=str(prep.certs) if prep.certs else None,
+        status_dir=emu.out / "status",
+        events=str(emu.out / "events" / f"{cd}.jsonl"),
+        common=drone_common(emu),
+        # a real CD's hover mission came from the base station's uploader (realfleet)
+        hover_preloaded=emu.real is not None and cd in emu.real.ids,
+    )
+
+
 def start_cds(
     emu: Emulation, prep: Prepared, *, cd_urls: dict[str, str], bs_target: str
 ) -> list[dict[str, Any]]:
     """Start one companion process per CD, each from its drone file; returns the coordinators."""
-    cfg, cd_ids, n_sd = emu.cfg, prep.cd_ids, len(prep.sd_ids)
+    cd_ids, n_sd = prep.cd_ids, len(prep.sd_ids)
     for cd in cd_ids:
         # Each drone starts from its own drone file, as on a Jetson (companion.deploy).
-        cd_file = write_cd_file(
-            emu.out,
+        cd_file = cd_drone_file(
+            emu,
+            prep,
             cd=cd,
             mavlink_url=cd_urls[cd],
             system_id=n_sd + cd_ids.index(cd) + 1,
-            store_uri=emu.store_uri(cd),
-            groundmap=prep.groundmap_path,
-            safe_zones=prep.safe_zones_path,
-            fire=cfg.fire,
-            at=cfg.at,
-            planner=cfg.planner,
-            car_share=cfg.car_share,
             hover=prep.plan.cd_hover[cd],
-            base_station=emu.wiring.route(cd, "bs", bs_target),
-            peers_file=str(emu.wiring.fleet_file(emu.out, cd)),
-            heartbeat_interval_s=cfg.heartbeat_interval_s,
-            certs_dir=str(prep.certs) if prep.certs else None,
-            status_dir=emu.out / "status",
-            events=str(emu.out / "events" / f"{cd}.jsonl"),
-            common=drone_common(emu),
-            # a real CD's hover mission came from the base station's uploader (realfleet)
-            hover_preloaded=emu.real is not None and cd in emu.real.ids,
+            bs_target=bs_target,
         )
         emu.spawn(cd, cli_args(*run_args([cd_file])))
     coordinators = []

@@ -95,7 +95,8 @@ class DirectWiring:
 
 def wiring_for(cfg: EmulateConfig, prep: Prepared, *, out: Path, clock: Clock) -> DirectWiring:
     """The wiring of a run of ``cfg``: a ``FaultWiring`` when it has faults."""
-    if not cfg.faults and not cfg.spares and not cfg.cd_spares:  # the spare pool needs the in-process base station too
+    # the spare pool needs the in-process base station too
+    if not cfg.faults and not cfg.spares and not cfg.cd_spares:
         return DirectWiring()
     # deferred: the fault machinery (cut fabric, responder) loads only with faults, and
     # fault_wiring imports this module (a cycle at the top)

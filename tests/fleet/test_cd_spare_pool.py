@@ -11,7 +11,7 @@ from companion.sd.runtime import CoordinatorsFollower
 from groundstation.replan.battery import BatteryWatch, Role, SpareHandoff, SparePool
 from missions.energy import Airframe
 from missions.geodesy import destination_deg
-from sitl.emulate.spares import swap_coordinator
+from sitl.emulate.cd_spares import swap_coordinator
 
 HOME = (39.7596, -121.6219)
 FAR = destination_deg(*HOME, bearing_deg=0.0, distance_m=3000.0)
