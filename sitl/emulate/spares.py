@@ -332,7 +332,8 @@ class SpareRun:
         r = self.fr.responder
         missions: Mapping[str, Any] = r.missions if r is not None else {}
         rest: dict[str, list[LatLon]] = {}
-        for sd, s in self.read().items():
+        # The SDs are watched while the pool has SD spares (as the CDs while it has CD ones).
+        for sd, s in self.read().items() if self.spares else ():
             if sd in failed or sd in self.handed_off or not s.get("assigned"):
                 continue
             pos = s.get("position")
