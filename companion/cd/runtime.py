@@ -364,6 +364,7 @@ class CoordinatorProcess:
             base_station=self.cfg.base_station,
             config=HeartbeatConfig(interval_s=self.cfg.heartbeat_interval_s),
             witness=(w["id"], w["target"]) if (w := fleet.get("witness")) else None,
+            joining=bool(fleet.get("joining")),  # a spare started mid-run
         )
         member.attach(self.service)
 
@@ -387,7 +388,7 @@ class CoordinatorProcess:
             return []
         new: list[str] = self._follower.poll()
         if new:
-            self.events.write("sds_joined", c_id=self.cfg.c_id, sds=new)
+            self.events.write("fleet_joined", c_id=self.cfg.c_id, drones=new)
         return new
 
     def _check_autopilot(self, flight: Any) -> None:

@@ -90,6 +90,9 @@ class CoordinatorNode:
     group_size : when set, the client beats group leaders that forward to their groups
         (:mod:`companion.fleet.hierarchy`) once the view has more than that many other CDs;
         None beats every CD directly. Any node forwards when a beat asks it to.
+    joining : a CD started mid-run (a spare) joins a running fleet: a server that follows no
+        client and never stands until the client's first beat (its own election timer would
+        start a term the fleet's client then loses to). The others add it by :meth:`join`.
     """
 
     def __init__(
@@ -106,6 +109,7 @@ class CoordinatorNode:
         on_role: Callable[[RoleChange], None] | None = None,
         witness: str | None = None,
         group_size: int | None = None,
+        joining: bool = False,
     ) -> None:
         if group_size is not None and not (
             hierarchy.MIN_GROUP_SIZE <= group_size <= hierarchy.MAX_GROUP_SIZE
@@ -139,6 +143,11 @@ class CoordinatorNode:
         first = initial_client(self.members)
         self.election = ElectionState(self_id=cd_id, term=1, client_id=first, granted={1: first})
         self.role = Role.CLIENT if first == cd_id else Role.SERVER
+        self.joining = joining
+        if joining:
+            self.role = Role.SERVER
+            self.election.client_id = None
+            self.election.granted = {}
         self.loads_m: dict[str, float] = {m: 0.0 for m in self.members}
         self.liveness = LivenessTracker(clock=clock, timeout_s=self.config.timeout_s)
         self.liveness.watch(self.voters)
@@ -261,6 +270,21 @@ class CoordinatorNode:
         with self._lock:
             self.liveness.link_restored(peer_id)
 
+    def join(self, peer_id: str) -> bool:
+        """Add CD ``peer_id`` (started mid-run, ``joining``) to the view, with a full
+        silence window from now; False when it is in the view or was declared lost."""
+        with self._lock:
+            if peer_id in self.members or peer_id in self.election.evicted:
+                return False
+            if peer_id == self.witness:
+                raise ConfigError(f"the witness {peer_id!r} cannot join as a CD")
+            self.members = tuple(sorted((*self.members, peer_id)))
+            self.configured = tuple(sorted({*self.configured, peer_id}))
+            self.loads_m.setdefault(peer_id, 0.0)
+            self.liveness.since_s[peer_id] = self.clock.monotonic()
+            self.liveness.last_seen_s.pop(peer_id, None)
+            return True
+
     def leave(self, reason: str) -> None:
         """Leave the fleet for good (this CD's autopilot took over): stop beating, and answer
         every beat with ``leaving``, which makes the client drop this CD at once."""
@@ -333,6 +357,7 @@ class CoordinatorNode:
             self.last_client_s = now
             self.client_lost_at_s = None
             self.candidate_since_s = None
+            self.joining = False  # a client took it: an ordinary server from now on
             self.election.evicted.update(beat.evicted)
             if beat.members and (self.cd_id in beat.members or self.is_witness):
                 self.members = tuple(sorted(m for m in beat.members if m != self.witness))
@@ -441,7 +466,7 @@ class CoordinatorNode:
     def _server_step(self) -> None:
         now = self.clock.monotonic()
         client = self.election.client_id
-        if now - self.last_client_s <= self.config.timeout_s:
+        if self.joining or now - self.last_client_s <= self.config.timeout_s:
             return
         if self.is_witness and not self._sole_survivor_rule():
             return  # two or more CDs in the view: they elect among themselves

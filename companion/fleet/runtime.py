@@ -141,6 +141,7 @@ class FleetMember:
         on_role: Callable[[RoleChange], None] | None = None,
         witness: tuple[str, str] | None = None,
         group_size: int | None = None,
+        joining: bool = False,
     ) -> FleetMember:
         """Wire node, transport, recovery, SD monitor and runner for ``cd_id``.
 
@@ -149,7 +150,8 @@ class FleetMember:
 
         ``peers`` maps every CD id (this one included or not) to its ``host:port``.
         ``witness`` is the base station's ``(id, host:port)`` (:mod:`companion.fleet.witness`);
-        with ``cd_id`` equal to its id, this member is the witness itself.
+        with ``cd_id`` equal to its id, this member is the witness itself. ``joining``: a CD
+        started mid-run (see :class:`CoordinatorNode`).
         """
         cfg = config or HeartbeatConfig()
         is_witness = witness is not None and cd_id == witness[0]
@@ -203,6 +205,7 @@ class FleetMember:
             on_role=on_role,
             witness=None if witness is None else witness[0],
             group_size=group_size,
+            joining=joining,
         )
         notifier = GrpcReassignNotifier(issued_by=cd_id, transport=transport, clock=clock)
         recovery = RecoveryService(node=node, store=store, clock=clock, notify=notifier)
@@ -246,6 +249,17 @@ class FleetMember:
                 self.transport._sd_stubs.pop(k, None)  # a moved SD: a new channel
         return new
 
+    def watch_cds(self, cd_targets: Mapping[str, str]) -> list[str]:
+        """Add these CDs (id -> ``host:port``) to the view when new (a spare CD started
+        mid-run, :meth:`CoordinatorNode.join`); returns the ids added."""
+        old = self.transport.cd_targets
+        new = sorted(k for k in cd_targets if k != self.node.cd_id and k not in old)
+        if not new:
+            return []
+        # Replaced, not changed in place: the runner's thread iterates the old dict.
+        self.transport.cd_targets = {**old, **{k: cd_targets[k] for k in new}}
+        return [k for k in new if self.node.join(k)]
+
     def start(self) -> FleetMember:
         if self.worker is not None:
             self.worker.start()
@@ -263,8 +277,9 @@ class FleetMember:
 
 @dataclass
 class FleetFileFollower:
-    """Beats the SDs a rewritten fleet file adds (``{"sds": {id: host:port}}``): a spare the
-    emulation starts mid-run, so a later loss of it is detected like any SD's.
+    """Beats the SDs and CDs a rewritten fleet file adds (``{"sds": {id: host:port}, "cds":
+    ...}``): a spare the emulation starts mid-run, so a later loss of it is detected like any
+    drone's.
 
     Call :meth:`poll` every turn of the CD's main loop; it reads the file only when its
     modification time changed.
@@ -282,7 +297,7 @@ class FleetFileFollower:
                 self.mtime_ns = 0
 
     def poll(self) -> list[str]:
-        """The SD ids newly beaten (none when the file is unchanged, half-written or gone)."""
+        """The SD and CD ids newly beaten (none when the file is unchanged, half-written or gone)."""
         try:
             mtime = self.path.stat().st_mtime_ns
             if mtime == self.mtime_ns:
@@ -292,5 +307,9 @@ class FleetFileFollower:
             log.debug("fleet file %s: %s", self.path, exc)
             return []
         self.mtime_ns = mtime
-        sds = fleet.get("sds") if isinstance(fleet, dict) else None
-        return self.member.watch_sds(sds or {})
+        if not isinstance(fleet, dict):
+            return []
+        return [
+            *self.member.watch_sds(fleet.get("sds") or {}),
+            *self.member.watch_cds(fleet.get("cds") or {}),
+        ]

@@ -24,8 +24,15 @@ def start_cd_process(
     the pad and flies to ``hover``. Returns its Coordinator address once it serves."""
     fr = emu.wiring.fault_run
     peers = emu.wiring.fleet_file(emu.out, cd)
-    # Its own view for now: itself and the SDs it beats (the others' views are not joined).
-    fr.write_fleet_file(peers, cd=cd, cds={cd: "127.0.0.1:0"}, sds=dict(fr.sink.targets))
+    # The fleet as it is (the CDs serving now, itself, the SDs, the witness), as a joiner:
+    # it waits for the client's beat (the others add it once it serves: join_fleet_files).
+    cds = {
+        str(c["c_id"]): str(c["target"])
+        for c in json.loads((emu.out / "coordinators.json").read_text())
+    }
+    fr.write_fleet_file(peers, cd=cd, cds={**cds, cd: "127.0.0.1:0"}, sds=dict(fr.sink.targets))
+    view = json.loads(peers.read_text())
+    peers.write_text(json.dumps({**view, "joining": True}))
     cd_file = cd_drone_file(
         emu,
         prep,

@@ -17,7 +17,7 @@ if TYPE_CHECKING:
 def collect_report(emu: Emulation, prep: Prepared, *, wall_s: float) -> dict[str, Any]:
     """Write ``emu.out``/report.json (and the fault run's sections and maps); returns it."""
     cfg = emu.cfg
-    cd_ids = list(prep.cd_ids)
+    cd_ids = emu.cd_ids(prep)  # a spare CD started mid-run owns requests too
     if cfg.extra.get("bs_fallback", True):
         cd_ids.append("bs")  # the base station's coordinator owns requests too
     store_uris = {cd: emu.store_uri(cd) for cd in cd_ids}

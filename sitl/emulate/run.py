@@ -130,6 +130,11 @@ class Emulation:
         self.sds_stopping = False  # the run is ending: an SD going silent now is not a loss
         self.bridges: list[Any] = []  # sitl.emulate.serialpty.PtyBridge per --serial-sd drone
 
+    def cd_ids(self, prep: Any) -> list[str]:
+        """The planned CDs and the pool's CDs started so far (their stores, status, drain)."""
+        started = [] if self.spare_run is None else self.spare_run.started_cds()
+        return [*prep.cd_ids, *started]
+
     # ------------------------------------------------------------------ processes
     def spawn(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
         """Start process ``name`` in its own session, logging to OUT/logs/NAME.log."""
@@ -227,7 +232,9 @@ class Emulation:
             # Producers first: SDs still surveying (the fleet time ran out) would keep the queues busy.
             stop_sds(self, sd_procs)
             self.drain = drain(
-                self, prep.cd_ids, timeout_s=float(cfg.extra.get("drain_wall_s", DRAIN_WALL_S))
+                self,
+                self.cd_ids(prep),
+                timeout_s=float(cfg.extra.get("drain_wall_s", DRAIN_WALL_S)),
             )
             if self.timeline is not None:
                 self.timeline.stop()

@@ -133,6 +133,7 @@ class SpareRun:
         self.start_cd_spare = start_cd_spare
         self.cd_status_files = dict(cd_status_files or {})
         self.rtl = rtl
+        self._cd_seen: dict[str, float] = {}  # CD -> its status's t_fleet_s last observed
         self.start_spare = start_spare
         self.status_files = status_files  # shared: the spares' files are added as they start
         self.fr = fault_run
@@ -204,6 +205,10 @@ class SpareRun:
         target = self.start_spare(spare, left_s)
         self.fr.sink.targets[spare] = target
         self.launched[spare] = self.clock.monotonic()
+
+    def started_cds(self) -> list[str]:
+        """The pool's CDs started so far."""
+        return [cd for cd in self.cd_spares if cd in self.launched]
 
     def _home(self, drone: str) -> None:
         """Send ``drone`` home: a CD over the base station's own link (RTL), an SD by its
@@ -310,13 +315,18 @@ class SpareRun:
                 continue
             pos = s.get("position")
             point = self.executor.hover.get(cd)
-            if not pos or point is None:
+            written = s.get("t_fleet_s")
+            if not pos or point is None or written is None or self._cd_seen.get(cd) == written:
                 continue
+            # Each new status once, at the time it was written: the CD writes it once a wall
+            # second (40 fleet s at 40x), and a stale value read again would fake a steep drain.
+            self._cd_seen[cd] = written
+            t_s = now - max(0.0, self.clock.wall() - float(written))
             lat, lon, alt_m = (float(x) for x in pos[:3])
             self.watch.observe(
                 cd,
                 role=Role.CD,
-                t_s=now,
+                t_s=t_s,
                 battery_pct=float(s.get("battery_pct", -1.0)),
                 position=(lat, lon),
                 # over its point and up at the hover altitude: the climb is not the hover drain
@@ -402,18 +412,27 @@ class SpareRun:
 
 
 def join_fleet_files(
-    *, out: Path, sd: str, target: str, route: Callable[[str, str, str], str]
+    *,
+    out: Path,
+    drone: str,
+    target: str,
+    route: Callable[[str, str, str], str],
+    role: Role = Role.SD,
 ) -> list[Path]:
-    """A spare started mid-run joins every CD's (and the base station's) fleet file, routed
-    from each (``route(src, dst, target)``), so the CDs beat it and a later loss of it is
-    detected (``companion.fleet.runtime.FleetFileFollower`` reads the rewrite)."""
+    """A spare started mid-run joins every other CD's (and the base station's) fleet file,
+    routed from each (``route(src, dst, target)``), so the CDs beat it and a later loss of it
+    is detected (``companion.fleet.runtime.FleetFileFollower`` reads the rewrite): an SD in
+    ``sds``, a CD in ``cds`` (the view: it votes and may be elected)."""
     done = []
+    key = "cds" if role is Role.CD else "sds"
     for path in [*sorted((out / "status").glob("fleet-*.json")), out / "fleet.json"]:
         if not path.exists():
             continue
         cd = "bs" if path.name == "fleet.json" else path.stem.removeprefix("fleet-")
+        if cd == drone:
+            continue
         fleet = json.loads(path.read_text())
-        fleet.setdefault("sds", {})[sd] = route(cd, sd, target)
+        fleet.setdefault(key, {})[drone] = route(cd, drone, target)
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps(fleet))
         tmp.replace(path)
@@ -468,7 +487,7 @@ def start_spare_run(
         fr.sd_proc[sd] = name  # its silence at the run's end is no loss
         fr.sd_status_files.append(emu.out / "status" / f"{name}.json")
         target = f"127.0.0.1:{ports[sd]}"
-        join_fleet_files(out=emu.out, sd=sd, target=target, route=fr.route)  # the CDs beat it
+        join_fleet_files(out=emu.out, drone=sd, target=target, route=fr.route)  # the CDs beat it
         return target
 
     cd_spares = cd_spare_ids(n_cd, cfg.cd_spares)
@@ -486,6 +505,8 @@ def start_spare_run(
 
     def start_cd_spare(cd: str, old: str, hover: LatLon) -> None:
         target = start_cd_process(emu, prep, fleet, cd=cd, hover=hover, vehicle=cd_index[cd])
+        # Every CD's view (and the witness's) takes it in: beaten, voting, electable.
+        join_fleet_files(out=emu.out, drone=cd, target=target, route=fr.route, role=Role.CD)
         # The SDs send to the spare from now on, not to the CD it replaces (same point).
         swap_coordinator(out=emu.out, old=old, new=cd, target=target, route=fr.route)
 

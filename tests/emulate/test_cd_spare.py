@@ -64,6 +64,10 @@ def test_a_low_cd_hands_its_requests_to_a_spare_cd(tmp_path: Path) -> None:
     assert {c["c_id"] for c in coords} == {"cd0", "cd2", "cd3"}
     st3 = json.loads((out / "status" / "cd3.json").read_text())
     assert st3["received"] > 0, st3
+    # It joined the heartbeat view; cd1 left it.
+    for c in ("cd0", "cd2", "cd3"):
+        st = json.loads((out / "status" / f"{c}.json").read_text())
+        assert st["fleet_view"] == ["cd0", "cd2", "cd3"], (c, st["fleet_view"], st["fleet_errors"])
     st1 = json.loads((out / "status" / "cd1.json").read_text())
     assert st1["left_fleet"] is not None, st1
     assert (
@@ -72,6 +76,6 @@ def test_a_low_cd_hands_its_requests_to_a_spare_cd(tmp_path: Path) -> None:
     assert report["requests"]["lost"] == 0
     fo = report.get("failover", {})
     assert not [p for p in fo.get("replans", []) if "cd1" in p.get("lost", [])], fo
-    assert all(f.get("detected_after_s") is None for f in report.get("failures", [])), report[
-        "failures"
-    ]
+    # The drain fault: no loss detected; what cd1 took after the move went to live CDs.
+    (f,) = report["failures"]
+    assert f["detected_after_s"] is None and f["lost"] == 0, f

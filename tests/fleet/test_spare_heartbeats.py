@@ -75,7 +75,9 @@ def test_a_spare_started_mid_run_is_beaten_and_its_loss_detected(tmp_path: Path)
         assert follower.poll() == []  # unchanged
         spare, t_spare = serve_sd("sd10")
         time.sleep(0.01)  # a new mtime, even on a coarse file system clock
-        assert join_fleet_files(out=tmp_path, sd="sd10", target=t_spare, route=fr.route) == [path]
+        assert join_fleet_files(out=tmp_path, drone="sd10", target=t_spare, route=fr.route) == [
+            path
+        ]
         assert follower.poll() == ["sd10"]
         t_end = time.monotonic() + 5
         while "sd10" not in member.sd_monitor.watched and time.monotonic() < t_end:
