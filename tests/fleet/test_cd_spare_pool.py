@@ -1,5 +1,6 @@
 """The pool's CD spares: a CD handoff takes a CD spare only, its climb is not its hover
-drain, and the SDs' coordinators files follow the spare into the old CD's place."""
+drain, the SDs' coordinators files follow the spare into the old CD's place, and the spare
+joins the running heartbeat view without an election of its own."""
 
 from __future__ import annotations
 
@@ -7,8 +8,13 @@ import json
 import os
 from pathlib import Path
 
+from companion.fleet.election import Role as FleetRole
+from companion.fleet.heartbeat import HeartbeatConfig
+from companion.fleet.local import LocalFleet
+from companion.fleet.membership import CoordinatorNode
 from companion.sd.runtime import CoordinatorsFollower
 from groundstation.replan.battery import BatteryWatch, Role, SpareHandoff, SparePool
+from missions.clock import VirtualClock
 from missions.energy import Airframe
 from missions.geodesy import destination_deg
 from sitl.emulate.cd_spares import swap_coordinator
@@ -63,3 +69,32 @@ def test_the_spare_takes_the_old_cds_place_in_the_sds_coordinators(tmp_path: Pat
         ("cd3", "127.0.0.1:6000", 40.7),  # cd1's hover point
     ]
     assert follow.poll() is None
+
+
+def test_a_spare_cd_joins_the_running_view_without_an_election() -> None:
+    cfg = HeartbeatConfig(interval_s=2.0, miss_count=3)
+    f = LocalFleet(cd_ids=["cd0", "cd1", "cd2"], clock=VirtualClock(), config=cfg)
+    f.step(3)
+    spare = CoordinatorNode(
+        cd_id="cd3",
+        members=["cd0", "cd1", "cd2", "cd3"],
+        clock=f.clock,
+        transport=f.network.endpoint("cd3"),
+        load_fn=lambda: 0.0,
+        config=cfg,
+        joining=True,
+    )
+    f.nodes["cd3"] = spare
+    f.network.register_cd("cd3", spare.handle_beat)
+    f.step(10)  # longer than its silence window: a joiner still does not stand
+    assert spare.role is FleetRole.SERVER and spare.term == 1 and spare.client_id is None
+    assert [n.join("cd3") for n in f.nodes.values() if n.cd_id != "cd3"] == [True] * 3
+    f.step(3)
+    assert f.clients(acting=True) == ["cd0"] and {n.term for n in f.alive()} == {1}
+    assert all(n.members == ("cd0", "cd1", "cd2", "cd3") for n in f.alive())
+    assert spare.client_id == "cd0" and not spare.joining and f.losses == []
+    # The old CD leaves (its RTL): dropped at once, as a goodbye; the spare stays.
+    f.nodes["cd1"].leave("sent home: replaced by cd3")
+    f.step(2)
+    assert [(lo.cd_id, lo.leaving) for lo in f.losses] == [("cd1", True)]
+    assert all(n.members == ("cd0", "cd2", "cd3") for n in f.alive() if n.cd_id != "cd1")
