@@ -239,6 +239,8 @@ class CoordinatorProcess:
         st = self.status()
         tel = flight.telemetry() if flight is not None else None
         st["position"] = None if tel is None else [tel.lat_deg, tel.lon_deg, tel.alt_m]
+        # The base station's battery watch reads it (sitl.emulate.spares: CD handoffs).
+        st["battery_pct"] = -1.0 if tel is None else tel.battery_pct
         err = getattr(flight, "error", None)  # e.g. a preloaded mission that differs: not flown
         st["flight_error"] = None if err is None else f"{type(err).__name__}: {err}"
         return st
@@ -362,6 +364,7 @@ class CoordinatorProcess:
             base_station=self.cfg.base_station,
             config=HeartbeatConfig(interval_s=self.cfg.heartbeat_interval_s),
             witness=(w["id"], w["target"]) if (w := fleet.get("witness")) else None,
+            joining=bool(fleet.get("joining")),  # a spare started mid-run
         )
         member.attach(self.service)
 
@@ -385,7 +388,7 @@ class CoordinatorProcess:
             return []
         new: list[str] = self._follower.poll()
         if new:
-            self.events.write("sds_joined", c_id=self.cfg.c_id, sds=new)
+            self.events.write("fleet_joined", c_id=self.cfg.c_id, drones=new)
         return new
 
     def _check_autopilot(self, flight: Any) -> None:

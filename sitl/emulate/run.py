@@ -87,6 +87,7 @@ class EmulateConfig:
     spares: int = (
         0  # the fleet's spare pool: SDs on the pad for battery handoffs (sitl.emulate.spares)
     )
+    cd_spares: int = 0  # CDs on the pad for battery handoffs (hover point and requests)
     car_share: float = 0.8  # requests by car (sitl.evacuate: the Camp Fire was mostly by car)
     serial_sd: int = (
         0  # this many SDs talk MAVLink over a pty serial device (sitl.emulate.serialpty)
@@ -130,6 +131,11 @@ class Emulation:
         self.sds_stopping = False  # the run is ending: an SD going silent now is not a loss
         self.bridges: list[Any] = []  # sitl.emulate.serialpty.PtyBridge per --serial-sd drone
 
+    def cd_ids(self, prep: Any) -> list[str]:
+        """The planned CDs and the pool's CDs started so far (their stores, status, drain)."""
+        started = [] if self.spare_run is None else self.spare_run.started_cds()
+        return [*prep.cd_ids, *started]
+
     # ------------------------------------------------------------------ processes
     def spawn(self, name: str, args: list[str]) -> subprocess.Popen[bytes]:
         """Start process ``name`` in its own session, logging to OUT/logs/NAME.log."""
@@ -156,8 +162,9 @@ class Emulation:
 
     def store_uri(self, c_id: str) -> str:
         """The request store coordinator ``c_id`` writes."""
-        if self.cfg.store == "sqlite" and self.cfg.faults:
-            # Failover needs the lost CD's rows: all CDs share one file (the replicated store's stand-in).
+        if self.cfg.store == "sqlite" and (self.cfg.faults or self.cfg.cd_spares):
+            # Failover (and a CD handoff) needs the old CD's rows: all CDs share one file (the
+            # replicated store's stand-in).
             return f"sqlite:{self.out / 'store' / 'fleet.sqlite'}"
         if self.cfg.store == "sqlite":
             # One file per CD: each CD hosts its own store, as each hosts a DataNode in the paper.
@@ -199,7 +206,7 @@ class Emulation:
             cfg.extra["t0_wall_s"] = clock.wall()  # the fire timeline's start, for outcomes
             self.wiring.start(self, prep, fleet, t0_s=t_fleet0)
             sd_procs = fleet.sd_procs  # the pool's spares join as they launch
-            if cfg.spares:  # battery watch and handoffs
+            if cfg.spares or cfg.cd_spares:  # battery watch and handoffs
                 # deferred: loads cryptography, grpc, pymavlink, ... only when needed
                 from sitl.emulate.spares import start_spare_run
 
@@ -226,7 +233,9 @@ class Emulation:
             # Producers first: SDs still surveying (the fleet time ran out) would keep the queues busy.
             stop_sds(self, sd_procs)
             self.drain = drain(
-                self, prep.cd_ids, timeout_s=float(cfg.extra.get("drain_wall_s", DRAIN_WALL_S))
+                self,
+                self.cd_ids(prep),
+                timeout_s=float(cfg.extra.get("drain_wall_s", DRAIN_WALL_S)),
             )
             if self.timeline is not None:
                 self.timeline.stop()
