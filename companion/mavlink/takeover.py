@@ -21,9 +21,8 @@ from __future__ import annotations
 import enum
 from dataclasses import dataclass
 
-from missions.mavlink.telemetry import VehicleState
+from missions.mavlink.telemetry import HOME_MODES, VehicleState
 
-HOME_MODES = ("RTL", "LAND", "SMART_RTL")
 # MAV_BATTERY_CHARGE_STATE: CRITICAL, EMERGENCY, FAILED, UNHEALTHY. BATTERY_STATUS repeats it
 # every second, so a pack failure is seen even when its one-shot STATUSTEXT was missed (a
 # companion that connected after it, a lost packet).

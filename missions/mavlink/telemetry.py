@@ -23,6 +23,8 @@ MAV_MODE_FLAG_SAFETY_ARMED = 128
 MAV_TYPE_GCS = 6
 MAV_TYPE_ONBOARD_CONTROLLER = 18
 _NOT_VEHICLES = {MAV_TYPE_GCS, MAV_TYPE_ONBOARD_CONTROLLER, 26, 27}  # + gimbal, ADSB
+# Modes in which an autopilot takes the drone home or down by itself.
+HOME_MODES = ("RTL", "LAND", "SMART_RTL")
 
 
 @dataclass(frozen=True)
@@ -122,7 +124,7 @@ class VehicleState:
     def returning_on_its_own(self) -> bool:
         """The autopilot declared a failsafe and is in RTL / LAND / SMART_RTL: it is taking
         the drone home or down by itself. Fleet logic treats such a drone as lost."""
-        return self.failsafe is not None and self.mode in ("RTL", "LAND", "SMART_RTL")
+        return self.failsafe is not None and self.mode in HOME_MODES
 
     def update(self, msg: Any, t_mono_s: float) -> None:
         """Fold one message from the vehicle into the state."""
