@@ -1,10 +1,11 @@
 """The coordinator drone's pipeline (§6.1 of the paper).
 
-``incoming handler → Pending queue → route worker(s) → Active queue →
-store writer (one session) → tracker (guided walk)``
+``incoming handler (route, one grouped write, answer) → tracker (guided walk)``, and for
+requests taken over from a lost CD ``Pending queue → route worker(s) → Active queue → store
+writer``; every write goes through one session's group commit.
 
 Each request moves PENDING → ACTIVE → PROCESSED. This module takes a request in
-(validation, deduplication, the write-ahead PENDING row), routes it, stores it and
+(validation, deduplication), routes it, stores it once with its route and
 owns it (take-over after a CD loss); the other stages have their own modules:
 :mod:`~companion.cd.intake_queue` (the Pending queue), :mod:`~companion.cd.writer` (group
 commit), :mod:`~companion.cd.tracker` (tracking to safety), :mod:`~companion.cd.latency`
@@ -157,6 +158,7 @@ class Coordinator:
             interval_s=walk_interval_s,
         )
         self.walk_lock = self.tracker.walk_lock  # tracker rounds vs reroutes
+        self._route_slots = threading.BoundedSemaphore(route_workers)
         self.pending = IntakeQueue()
         self.active: queue.Queue[Any] = queue.Queue()
         self._inflight: dict[str, Request] = {}  # not yet stored
@@ -245,20 +247,26 @@ class Coordinator:
         )
         with self._lock:
             self._inflight[r_id] = req
-        # Write-ahead: the PENDING row is in the store before the SD hears "taken", so a CD that
-        # dies with the request still queued leaves it for recovery (cID_p = this CD, PENDING).
-        self._put_with_retry(req)
-        stamp(req.stamps, "intake_stored")
-        self.pending.put(req)
+        # One write a request: routed here, stored with its route (or PENDING with none), then
+        # answered. Until the answer the SD's durable outbox holds the detection, so a CD that
+        # dies first loses nothing: the SD's call fails and it resends to the next CD.
+        out = self.route_one(req)
+        if not self.store_many([out]):
+            raise CoordinatorError(
+                f"coordinator {self.c_id} could not store {r_id}; request from {s_id} not taken"
+            )
         return SubmitResult(r_id=r_id, duplicate=False)
 
     # ---- route worker ---------------------------------------------------------------------
-    def route_one(self, req: Request) -> Request | None:
-        """Plan ``req``'s escape route: ACTIVE on success, None (and the base station told) if none."""
-        stamp(req.stamps, "route_start")
+    def route_one(self, req: Request) -> Request:
+        """Plan ``req``'s escape route: ACTIVE on success, else PENDING (the base station told)."""
         try:
             mode = self.mode_for(req)
-            route = route_for(self.planner, req.lambda_d[0], req.lambda_d[1], mode=mode)
+            # New requests route on their gRPC threads, taken-over ones on the route workers:
+            # at most route_workers plans at once (the planner is thread-safe only then).
+            with self._route_slots:
+                stamp(req.stamps, "route_start")
+                route = route_for(self.planner, req.lambda_d[0], req.lambda_d[1], mode=mode)
         except (NoEscapeRoute, OutsideGroundMap) as exc:
             tried = list(getattr(exc, "tried_zones", []))
             reason = str(exc)
@@ -339,19 +347,16 @@ class Coordinator:
             self.stats.store_retries += 1
         log.warning("%s: store put failed (%s); retrying in %.2fs", self.c_id, exc, delay_s)
 
-    def _put_with_retry(self, req: Request) -> None:
-        """Store ``req`` now (batched with concurrent puts); raises StaleOwner if it was moved."""
-        self.writer.put(req)
-
     def store_one(self, req: Request) -> None:
         self.store_many([req])
 
-    def store_many(self, reqs: Sequence[Request]) -> None:
-        """Store routed requests in one batch, then account for each."""
+    def store_many(self, reqs: Sequence[Request]) -> list[Request]:
+        """Store routed requests in one batch, account for each; return those stored."""
         for req in reqs:
             stamp(req.stamps, "store_start")
             req.t_e_s = self.clock.wall()
         errors = self.writer.put_all(reqs)
+        done: list[Request] = []
         for req, err in zip(reqs, errors, strict=True):
             if isinstance(err, StaleOwner):
                 # This CD was declared lost and the request moved: its new owner routes it.
@@ -369,8 +374,11 @@ class Coordinator:
                 continue
             if err is not None:
                 log.error("%s: store writer gave up on %s: %s", self.c_id, req.r_id, err)
+                with self._lock:
+                    self._inflight.pop(req.r_id, None)
                 continue
             stamp(req.stamps, "stored")
+            done.append(req)
             self.note_stored(req)
             if req.status is RequestStatus.ACTIVE:
                 # counted in the load before it leaves _inflight: an idle CD's load is complete
@@ -396,6 +404,7 @@ class Coordinator:
             )
             if self.on_stored is not None:
                 self.on_stored(req)
+        return done
 
     def _store_loop(self) -> None:
         stop = False

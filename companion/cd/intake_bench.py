@@ -1,7 +1,8 @@
 """``aeroresq bench intake``: a coordinator's SubmitRequest intake under a burst and under load.
 
 A real :class:`~companion.cd.service.CoordinatorService` on a real SQLite store
-(the route worker is not started: only intake is measured) behind the fleet's
+(its planner finds no route, so each request is one PENDING write: only intake is
+measured; routing is ``bench routing``) behind the fleet's
 server (:func:`missions.proto.rpc.make_server`, with its load shedding), in its
 own process as on a drone (so the clients do not share its interpreter).
 
@@ -59,6 +60,18 @@ def _msg(i: int, *, lane: int) -> pb.SubmitRequestRequest:
     return m
 
 
+class _NotRouting:
+    """The bench's planner: every request is answered "no route" at once (intake only)."""
+
+    name = "not-routing"
+
+    def route(self, lat_deg: float, lon_deg: float) -> Any:
+        # deferred: loads scipy, shapely only when needed
+        from companion.escape.route import NoEscapeRoute
+
+        raise NoEscapeRoute((lat_deg, lon_deg), [], "bench intake does not route")
+
+
 def serve(*, port_file: str, store_path: str, workers: int) -> None:
     """The coordinator under test: serve until killed, after writing the bound port."""
     # deferred: loads scipy, shapely only when needed
@@ -66,7 +79,7 @@ def serve(*, port_file: str, store_path: str, workers: int) -> None:
     from companion.cd.service import CoordinatorService
 
     store = SQLiteRequestStore(store_path)
-    cd = Coordinator(c_id="cd0", planner=None, store=store, clock=SystemClock())  # type: ignore[arg-type]
+    cd = Coordinator(c_id="cd0", planner=_NotRouting(), store=store, clock=SystemClock())
     server = make_server(max_workers=workers)
     pbg.add_CoordinatorServicer_to_server(CoordinatorService(cd), server)
     port = bind(server, "127.0.0.1:0")

@@ -11,8 +11,7 @@ import time
 # Latency name -> (from stage, to stage).
 LATENCIES = {
     "end_to_end": ("detected", "stored"),
-    "intake_write": ("received", "intake_stored"),  # the write-ahead PENDING row
-    "pending_wait": ("intake_stored", "route_start"),
+    "pending_wait": ("received", "route_start"),  # waiting for a planner slot (or the queue)
     "route": ("route_start", "routed"),
     "active_wait": ("routed", "store_start"),
     "store_write": ("store_start", "stored"),

@@ -183,7 +183,7 @@ class CoordinatorProcess:
         self.service = CoordinatorService(
             self.cd, on_perimeter=on_perimeter, on_add_zone=on_add_zone
         )
-        # SubmitRequest handlers block on the store's write-ahead; with 8 workers a slow store
+        # SubmitRequest handlers block on the route and the store write; with 8 workers a slow store
         # left none for Heartbeat, and peers declared a live CD lost. Idle threads cost nothing.
         self.server = make_server(max_workers=32)
         pbg.add_CoordinatorServicer_to_server(self.service, self.server)

@@ -3,7 +3,7 @@
 On a replicated store every statement costs a round of consensus, so one request per
 statement caps a CD at a few dozen writes a second. :class:`GroupWriter` lets whichever
 caller finds the store idle write everything queued meanwhile in one batch (leader and
-followers, no extra thread): the write-ahead puts of concurrent ``SubmitRequest`` calls,
+followers, no extra thread): the puts of concurrent ``SubmitRequest`` calls,
 and the route workers' output, each land in a handful of statements.
 
 Rules kept from the one-at-a-time writer:

@@ -13,7 +13,7 @@ Exactly once: each entry carries a UUID chosen here, sent as ``proposed_r_id``,
 with an ``attempt`` count. Every receiver uses that UUID as the request's rID, and a
 receiver of a resend (``attempt > 1``) first looks the rID up in the replicated store,
 so a detection whose first send was stored but not acknowledged (the CD died after its
-write-ahead) is answered as a duplicate instead of becoming a second request.
+write) is answered as a duplicate instead of becoming a second request.
 
 Acknowledged entries move to an ``acked`` table (what was taken, by whom, as what
 rID), so counts survive restarts: ``made = acked + pending``, ``lost = 0``.

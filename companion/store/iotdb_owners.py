@@ -267,7 +267,7 @@ class FenceRefresher:
 
     A fenced write (``put_many``, ``update_many``) re-reads its owners' devices when its read
     is older than ``fence_max_age_s``. On a loaded replicated cluster that query took about
-    70 % of a write-ahead + routed pair (0.8 of 1.2 s). Here a thread re-reads every
+    70 % of a write pair (0.8 of 1.2 s; the intake wrote twice then). Here a thread re-reads every
     device a write wanted in the last ``keep_s``, every ``period_s``, on its own session
     (``run``), and merges under the store's lock; a write reads inline only when the last
     read is older than ``hard_age_s``. Safe by the reader rule (docs/datastore.md): a write

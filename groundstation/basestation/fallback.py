@@ -3,7 +3,7 @@
 When no CD answers an SD, the SD's outbox sends the detection to the base station
 (``BaseStation.SubmitRequest``). The base station then runs the coordinator's own
 pipeline (:class:`companion.cd.coordinator.Coordinator`: the same planner on the same
-ground map, the same write-ahead into the same replicated store) under its own id,
+ground map, the same one write into the same replicated store) under its own id,
 and it is the fleet's witness (:mod:`companion.fleet.witness`): a voter that keeps
 the fleet live down to one CD and takes the last CD's requests when it dies.
 

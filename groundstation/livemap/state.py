@@ -22,7 +22,7 @@ import numpy as np
 LatLon = tuple[float, float]
 EVACUEE_STATES = ("PENDING", "ACTIVE", "PROCESSED", "NO_ROUTE")
 # The latency stages shown in the panel, in pipeline order (the CD's stamps).
-LATENCY_STAGES = ("network", "intake_write", "pending_wait", "route", "store_write", "end_to_end")
+LATENCY_STAGES = ("network", "pending_wait", "route", "store_write", "end_to_end")
 _MAX_LATENCY_SAMPLES = 20000
 
 

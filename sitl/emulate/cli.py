@@ -290,10 +290,18 @@ def headline(report: dict[str, Any]) -> str:
         + (
             f"requests {r['total']}: processed {r['processed']}, active {r['active']}, pending {r['pending']}, "
             f"lost {r['lost']} | end-to-end p50 {e2e['p50']} ms, p99 {e2e['p99']} ms, max {e2e['max']} ms "
-            f"| route p50 {lat['route']['p50']} ms | wall {report['wall_s']} s{drained}"
+            f"| route p50 {lat['route']['p50']} ms{_late_routes(lat)} | wall {report['wall_s']} s"
+            f"{drained}"
         )
         + _outcome_lines(report.get("outcomes"))
     )
+
+
+def _late_routes(lat: dict[str, Any]) -> str:
+    late = lat.get("late_route") or {}
+    if not late.get("n"):
+        return ""
+    return f" | {late['n']} routed late (no route at first): p50 {late['p50']} ms"
 
 
 def _outcome_lines(outcomes: dict[str, Any] | None) -> str:

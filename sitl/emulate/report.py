@@ -47,6 +47,31 @@ def summary(values: Sequence[float]) -> dict[str, float | int | None]:
     }
 
 
+def answer_latencies(
+    stored: Iterable[tuple[float, str, str, dict[str, float]]],
+) -> tuple[dict[str, list[float]], list[float]]:
+    """Stage latencies of each request's answer, and the late routes of no-route answers.
+
+    ``stored`` holds every ``stored`` event, (t_wall_s, rID, status, latency_ms). The first
+    one of an rID is the SD's answer: its stages are the request's latencies. A later one
+    is the same request stored again (taken over by a survivor, or routed once a fire
+    version opened a way out): not counted twice; where the answer had no route and this
+    one has, its end-to-end (detection -> routed) is a late route.
+    """
+    lat: dict[str, list[float]] = defaultdict(list)
+    late: list[float] = []
+    first_status: dict[str, str] = {}
+    for _t, r_id, status, ms in sorted(stored, key=lambda a: a[0]):
+        if r_id not in first_status:
+            first_status[r_id] = status
+            for name, v in ms.items():
+                lat[name].append(v)
+        elif first_status[r_id] == "PENDING" and status == "ACTIVE" and "end_to_end" in ms:
+            late.append(ms["end_to_end"])
+            first_status[r_id] = "ACTIVE"
+    return lat, late
+
+
 def _open_store(uri: str) -> Any:
     # deferred: loads cryptography, grpc, scipy only when needed
     from companion.cd.runtime import open_request_store
@@ -66,7 +91,7 @@ def build_report(
     wall_s: float,
 ) -> dict[str, Any]:
     """Write ``out/report.json`` and the figures; return the report."""
-    lat: dict[str, list[float]] = defaultdict(list)
+    answers: list[tuple[float, str, str, dict[str, float]]] = []  # (t_wall_s, rID, status, ms)
     per_cd: dict[str, dict[str, Any]] = {}
     rounds: dict[str, list[dict[str, Any]]] = {}
     stored_t: dict[str, list[float]] = {}
@@ -83,8 +108,14 @@ def build_report(
             if k == "stored":
                 n_stored += 1
                 stored_t[cd].append(ev["t_wall_s"])
-                for name, v in ev.get("latency_ms", {}).items():
-                    lat[name].append(v)
+                answers.append(
+                    (
+                        ev["t_wall_s"],
+                        ev.get("r_id", ""),
+                        ev.get("status", ""),
+                        ev.get("latency_ms", {}),
+                    )
+                )
                 if ev.get("status") == "ACTIVE":
                     lens.append(ev.get("len_m", 0.0))
             elif k == "processed":
@@ -105,6 +136,7 @@ def build_report(
             "received": stats.get("received"),
             "store_retries": stats.get("store_retries"),
         }
+    lat, late_route_ms = answer_latencies(answers)
     # Final state from the store(s).
     requests: dict[str, Any] = {}
     seen = set()
@@ -147,7 +179,12 @@ def build_report(
             "duplicates_merged": duplicates,
             "lost_r_ids": lost[:50],
         },
-        "latency_ms": {k: summary(lat.get(k, [])) for k in (*LATENCY_KEYS, "network")},
+        "latency_ms": {
+            **{k: summary(lat.get(k, [])) for k in (*LATENCY_KEYS, "network")},
+            # detection -> routed, for requests first answered with no route (routed by a later
+            # fire version or a survivor): not an answer's latency, counted here instead
+            "late_route": summary(late_route_ms),
+        },
         "per_cd": per_cd,
         "routes": {
             "length_m": summary(lengths),

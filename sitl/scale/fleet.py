@@ -3,8 +3,8 @@
 :func:`run_size` runs ``n_cd`` membership engines (``CoordinatorNode``) beating over the
 in-process network with the paper's timing (30 s, 3 misses) on virtual time, and the SDs'
 detections as requests into a real store at the paper's rate (one frame every 2 s per SD,
-person probability 0.8 → 0.2). Each second's requests go through their CD's two grouped
-puts, the write-ahead and the routed one (the store path of intake), CD by CD. At ``kill_at_s`` the
+person probability 0.8 → 0.2). Each second's requests go through their CD's grouped put of
+the routed requests (the store path of intake: one write a request), CD by CD. At ``kill_at_s`` the
 heartbeat client dies (the paper's scenario A); the new client detects it and moves the dead
 CD's requests onto the survivors (``recover_lost_cd``). Measured per size:
 
@@ -45,7 +45,7 @@ from companion.fleet.loadlist import LoadListThinner
 from companion.fleet.local import LocalFleet
 from companion.fleet.membership import CdLoss
 from companion.fleet.recovery import OPEN_STATUSES, RecoveryService
-from companion.store.base import RequestStatus, RequestStore
+from companion.store.base import RequestStore
 from missions.clock import VirtualClock
 from missions.proto import aeroresq_pb2 as pb
 
@@ -234,24 +234,12 @@ def run_size(
             loads=loads,
         )
         total += len(fresh)
-        # Each CD's group commit (companion.cd.writer): its write-ahead rows, then its routed ones.
+        # Each CD's group commit (companion.cd.writer): its routed requests, one put_many.
         by_cd: dict[str, list[Any]] = {}
         for r in fresh:
             by_cd.setdefault(r.c_id_p, []).append(r)
         for group in by_cd.values():
             t_w = time.perf_counter()
-            store.put_many(
-                [
-                    r.copy(
-                        status=RequestStatus.PENDING,
-                        lambda_esc=[],
-                        len_m=0.0,
-                        lambda_f=None,
-                        t_f_s=None,
-                    )
-                    for r in group
-                ]
-            )
             store.put_many(group)
             store_ms.extend([(time.perf_counter() - t_w) * 1e3] * len(group))
         if t >= next_beat:

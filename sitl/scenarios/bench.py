@@ -292,7 +292,7 @@ def run_scenario(args: argparse.Namespace) -> int:
             if im.get("n"):
                 d = im["during_failover"]
                 print(
-                    f"  store path of intake (write-ahead + routed put, grouped per second): p50 {im['p50_ms']} ms, "
+                    f"  store path of intake (the routed put, grouped per second): p50 {im['p50_ms']} ms, "
                     f"p99 {im['p99_ms']} ms; during failover (n {d['n']}): p50 {d['p50_ms']} ms, p99 {d['p99_ms']} ms"
                 )
     if out is not None:

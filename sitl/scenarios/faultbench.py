@@ -3,8 +3,9 @@
 Each row runs a fresh fleet: ``n_cds`` coordinators and the base station (the witness)
 on a :class:`~companion.fleet.local.LocalNetwork`, a real SQLite request store, and
 ``n_sds`` service drones, each with its real durable outbox file. SDs detect a person
-every ``detect_every_s``; a detection goes to the nearest live CD (the intake writes the
-PENDING row first, as the coordinator's write-ahead does), else to the base station,
+every ``detect_every_s``; a detection goes to the nearest live CD (the intake stores the
+request before it answers, as the coordinator does; here PENDING, the bench does not
+route), else to the base station,
 else stays in the outbox. One fault is injected at ``fault_at_s``; the run goes on for
 ``run_s``, then the outboxes are flushed once more.
 
@@ -135,7 +136,7 @@ class _Fleet:
         return [*self.cd_ids[k:], *self.cd_ids[:k], BS]
 
     def intake(self, node: str, e: OutboxEntry, attempt: int) -> str:
-        """A receiver's write-ahead: the PENDING row under its id (or the stored one on resend)."""
+        """A receiver's intake: the request's row under its id (or the stored one on resend)."""
         n = self.fleet.nodes[node]
         if n.role is Role.EVICTED:
             raise RuntimeError("evicted")

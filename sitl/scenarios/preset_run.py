@@ -34,7 +34,7 @@ from companion.fleet.heartbeat import HeartbeatConfig
 from companion.fleet.local import LocalFleet
 from companion.fleet.membership import CdLoss
 from companion.fleet.recovery import OPEN_STATUSES, RecoveryService
-from companion.store.base import RequestStatus, RequestStore
+from companion.store.base import RequestStore
 from missions.clock import VirtualClock
 from sitl.fault_schedule import FaultActions, schedule_faults
 from sitl.scenarios.faults import preset
@@ -54,7 +54,7 @@ class PresetRun:
     duplicated: int
     maps: list[str] = field(default_factory=list)
     roles: list[str] = field(default_factory=list)
-    # The store path of intake per request (write-ahead put + routed put, real wall ms).
+    # The store path of intake per request (the routed put, real wall ms).
     intake_store_ms: dict[str, Any] = field(default_factory=dict)
 
 
@@ -168,21 +168,8 @@ def run_preset(
         )
         total += len(fresh)
         # A CD's store path for each request, committed as a group (companion.cd.writer does it
-        # live): the write-ahead PENDING row before the SD is acknowledged, then the routed one.
+        # live): the routed request, one write, before the SD is acknowledged.
         t_w = time.perf_counter()
-        store.put_many(
-            [
-                r.copy(
-                    status=RequestStatus.PENDING,
-                    lambda_esc=[],
-                    len_m=0.0,
-                    ind=0,
-                    lambda_f=None,
-                    t_f_s=None,
-                )
-                for r in fresh
-            ]
-        )
         store.put_many(fresh)
         write_ms = (time.perf_counter() - t_w) * 1e3
         intake.extend((t, write_ms) for _ in fresh)

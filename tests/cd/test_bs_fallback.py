@@ -70,7 +70,7 @@ def test_no_cd_reachable_the_base_station_routes_stores_and_lists_no_way_out(
         )
         assert sd.flush_outbox() == 1
         assert sd.stats.to_base_station == 1 and sd.outbox.counts().pending == 0
-        # Stored at once (write-ahead), then routed by the same planner on the same map.
+        # Routed by the same planner on the same map and stored before the SD hears "taken".
         deadline = time.monotonic() + 60.0
         while True:
             req = store.get(entry.r_id)

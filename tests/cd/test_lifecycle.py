@@ -111,11 +111,10 @@ def wait_idle(cd: Coordinator, timeout_s: float = 10.0) -> None:
 def test_a_request_goes_pending_active_processed(fleet: Fleet) -> None:
     reply = submit(fleet, *PERSON)
     assert not reply.duplicate and reply.c_id_e == "cd0"
-    # Before the route workers run, the request is PENDING (served from the pipeline).
+    # Answered once routed and stored: ACTIVE in the store before any worker thread runs.
     rec = fleet.stub.GetRequest(pb.GetRequestRequest(r_id=reply.r_id), timeout=5)
-    assert rec.status == pb.PENDING and rec.s_id == "sd0"
-    fleet.cd.start(tracker=False)
-    wait_idle(fleet.cd)
+    assert rec.status == pb.ACTIVE and rec.s_id == "sd0"
+    assert fleet.cd.idle()
     req = fleet.cd.store.get(reply.r_id)
     assert req is not None and req.status is RequestStatus.ACTIVE
     # The paper's tuple is filled in.
@@ -243,7 +242,6 @@ def test_latencies_follow_the_stage_stamps() -> None:
         "detected": 10.0,
         "sent": 10.001,
         "received": 10.003,
-        "intake_stored": 10.0035,
         "route_start": 10.004,
         "routed": 10.010,
         "store_start": 10.011,
@@ -251,8 +249,8 @@ def test_latencies_follow_the_stage_stamps() -> None:
     }
     ms = latencies_ms(st)
     assert ms["end_to_end"] == pytest.approx(20.0)
-    assert ms["intake_write"] == pytest.approx(0.5)
-    assert ms["route"] == pytest.approx(6.0) and ms["pending_wait"] == pytest.approx(0.5)
+    assert "intake_write" not in ms  # one write a request: no write-ahead row
+    assert ms["route"] == pytest.approx(6.0) and ms["pending_wait"] == pytest.approx(1.0)
     assert ms["store_write"] == pytest.approx(9.0) and ms["active_wait"] == pytest.approx(1.0)
 
 
@@ -264,39 +262,82 @@ def _events(f: Fleet) -> list[dict[str, Any]]:
     return [json.loads(line) for line in path.read_text().splitlines()]
 
 
-def test_a_taken_request_is_in_the_store_before_the_sd_hears_taken(tmp_path: Path) -> None:
-    """Write-ahead intake: a CD that dies with the request still queued leaves it for recovery."""
-    from companion.cd.coordinator import Coordinator
-    from companion.escape.route import NoEscapeRoute, Route
-    from companion.store.base import RequestStatus
+class NeverRoutes:
+    name = "never"
+
+    def route(self, lat_deg: float, lon_deg: float) -> Any:
+        from companion.escape.route import NoEscapeRoute
+
+        raise NoEscapeRoute((lat_deg, lon_deg), [], "not started")
+
+
+def test_a_request_is_answered_once_stored_with_its_route_in_one_write(
+    planner_and_zones: tuple[Any, list[SafeZone]], tmp_path: Path
+) -> None:
+    """The SD hears "taken" only once the routed state is in the store, written once."""
     from companion.store.sqlite import SQLiteRequestStore
-    from missions.clock import VirtualClock
 
-    class NeverRoutes:
-        name = "never"
+    planner, zones = planner_and_zones
+    store = SQLiteRequestStore(tmp_path / "cd.sqlite")
+    puts: list[int] = []
+    put_many = store.put_many
 
-        def route(self, lat_deg: float, lon_deg: float) -> Route:
-            raise NoEscapeRoute((lat_deg, lon_deg), [], "not started")
+    def counting(reqs: Any) -> None:
+        puts.append(len(reqs))
+        put_many(reqs)
+
+    store.put_many = counting  # type: ignore[method-assign]
+    cd = Coordinator(
+        c_id="cd0", planner=planner, store=store, clock=VirtualClock(), safe_zones=zones
+    )
+    answered: list[Request] = []
+    cd.on_stored = answered.append
+    # Not started: no route worker or writer thread runs; the handler does it all.
+    res = cd.submit(s_id="sd0", t_d_s=1.0, lat_deg=PERSON[0], lon_deg=PERSON[1])
+    got = store.get(res.r_id)
+    assert got is not None and got.status is RequestStatus.ACTIVE and got.lambda_esc
+    assert puts == [1] and cd.idle()
+    assert [r.r_id for r in answered] == [res.r_id]
+    assert set(latencies_ms(answered[0].stamps)) >= {"pending_wait", "route", "store_write"}
+    store.close()
+
+
+def test_a_cd_that_cannot_store_a_request_does_not_take_it(tmp_path: Path) -> None:
+    """Nothing half-taken: the SD's outbox keeps the detection and resends it elsewhere."""
+    from companion.cd.coordinator import CoordinatorError
+    from companion.store.sqlite import SQLiteRequestStore
 
     store = SQLiteRequestStore(tmp_path / "cd.sqlite")
     cd = Coordinator(c_id="cd0", planner=NeverRoutes(), store=store, clock=VirtualClock())
-    # Not started: no route worker or writer runs, as if the CD died right after answering.
+    store.close()  # a final store error, not an outage that is retried
+    with pytest.raises(CoordinatorError, match="not taken"):
+        cd.submit(s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62)
+    assert cd.idle() and cd.stats.stored == 0
+
+
+def test_a_request_with_no_route_is_stored_pending_for_a_survivor_to_take(tmp_path: Path) -> None:
+    from companion.store.sqlite import SQLiteRequestStore
+
+    store = SQLiteRequestStore(tmp_path / "cd.sqlite")
+    cd = Coordinator(c_id="cd0", planner=NeverRoutes(), store=store, clock=VirtualClock())
     res = cd.submit(s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62)
     stored = store.get(res.r_id)
     assert stored is not None and stored.status is RequestStatus.PENDING and stored.c_id_p == "cd0"
+    assert cd.stats.no_route == 1
     # A survivor that takes it over routes it (it is queued for its route worker).
     heir = Coordinator(c_id="cd1", planner=NeverRoutes(), store=store, clock=VirtualClock())
     accepted, unknown = heir.take_over([res.r_id], epoch=1)
     assert accepted == [res.r_id] and unknown == []
     assert heir.pending.get_nowait().r_id == res.r_id
     assert store.get(res.r_id).c_id_p == "cd1"  # type: ignore[union-attr]
+    store.close()
 
 
 def test_a_cd_whose_request_was_moved_drops_its_copy_instead_of_retrying(tmp_path: Path) -> None:
     from companion.store.sqlite import SQLiteRequestStore
 
     store = SQLiteRequestStore(tmp_path / "cd.sqlite")
-    cd = Coordinator(c_id="cd0", planner=None, store=store, clock=VirtualClock())  # type: ignore[arg-type]
+    cd = Coordinator(c_id="cd0", planner=NeverRoutes(), store=store, clock=VirtualClock())
     res = cd.submit(s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62)
     routed = store.get(res.r_id)
     assert routed is not None
@@ -309,7 +350,7 @@ def test_a_cd_whose_request_was_moved_drops_its_copy_instead_of_retrying(tmp_pat
         lambda_f=(39.76, -121.62),
     )
     cd.store_one(routed)  # returns: a write the store can never take is not retried
-    assert cd.stats.moved_away == 1 and cd.stats.stored == 0 and cd.stats.store_retries == 0
+    assert cd.stats.moved_away == 1 and cd.stats.stored == 1 and cd.stats.store_retries == 0
     got = store.get(res.r_id)
     assert got is not None and (got.c_id_p, got.epoch, got.status) == (
         "cd1",
@@ -324,7 +365,7 @@ def test_a_cd_declared_lost_refuses_new_requests_so_the_sd_tries_another(tmp_pat
     from companion.store.sqlite import SQLiteRequestStore
 
     store = SQLiteRequestStore(tmp_path / "cd.sqlite")
-    cd = Coordinator(c_id="cd0", planner=None, store=store, clock=VirtualClock())  # type: ignore[arg-type]
+    cd = Coordinator(c_id="cd0", planner=NeverRoutes(), store=store, clock=VirtualClock())
     evicted = {"now": False}
     cd.refuse_reason = lambda: "the fleet declared it lost" if evicted["now"] else None
     taken = cd.submit(s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62)

@@ -23,7 +23,7 @@ PARADISE = (39.76, -121.62)
 
 
 class NeverRoutes:
-    """A planner that is never asked (the coordinator's route worker is not started)."""
+    """A planner that finds no route: each request is stored PENDING in one write."""
 
     name = "never"
 

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from typing import Any
-
 from companion.cd.coordinator import Coordinator
 from missions.clock import VirtualClock
 
@@ -12,13 +10,8 @@ MARGIN_M = 20.0
 
 
 def admit(cd: Coordinator, lat_deg: float, lon_deg: float) -> str:
-    """Detect, route and store one person through the coordinator's own stages."""
-    r_id = cd.submit(s_id="sd0", t_d_s=cd.clock.wall(), lat_deg=lat_deg, lon_deg=lon_deg).r_id
-    req: Any = cd.pending.get_nowait()
-    out = cd.route_one(req)
-    assert out is not None
-    cd.store_one(out)
-    return r_id
+    """Detect, route and store one person: the coordinator's handler does all three."""
+    return cd.submit(s_id="sd0", t_d_s=cd.clock.wall(), lat_deg=lat_deg, lon_deg=lon_deg).r_id
 
 
 def walk(cd: Coordinator, seconds: float) -> None:
