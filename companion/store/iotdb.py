@@ -81,6 +81,7 @@ T = TypeVar("T")
 # With the background fence a write reads its owners' devices inline only past this many
 # fence_max_age_s (the refresher fell behind).
 FENCE_HARD_FACTOR = 5.0
+DATA_ROWS_PER_QUERY = 200  # rIDs per doc/progress query (see _data_rows)
 # reassign_many reuses a read of the hinted device this recent instead of reading it again.
 _FENCE_REUSE_S = 0.25
 _IDENT = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
@@ -235,17 +236,21 @@ class IoTDBRequestStore(OwnerLog):
             conds.append(_in("cd", cds))
         if since_ms is not None:
             conds.append(f"time >= {since_ms}")
-        if len(owners) < 5000:
-            conds.append(_in("r_id", (o.r_id for o in owners)))
-        where = f"WHERE {' AND '.join(conds)}" if conds else ""
         names = [n for n, _ in fields]
         out: dict[str, list[DataRow]] = {}
-        for row in self._query(s, f"SELECT time, {', '.join(names)} FROM {table} {where}"):
-            vals = dict(zip(names, row[1:], strict=True))
-            r_id = str(vals["r_id"])
-            out.setdefault(r_id, []).append(
-                DataRow(r_id, int(vals["epoch"]), time_ms(row[0]), vals)
-            )
+        # A few hundred rIDs a query: the server sends a result in frames the client caps at
+        # 16 MB whatever the fetch size, and 1,000 docs with long routes passed that.
+        r_ids = [o.r_id for o in owners]
+        for k in range(0, len(r_ids), DATA_ROWS_PER_QUERY):
+            where = " AND ".join([*conds, _in("r_id", r_ids[k : k + DATA_ROWS_PER_QUERY])])
+            for row in self._query(
+                s, f"SELECT time, {', '.join(names)} FROM {table} WHERE {where}"
+            ):
+                vals = dict(zip(names, row[1:], strict=True))
+                r_id = str(vals["r_id"])
+                out.setdefault(r_id, []).append(
+                    DataRow(r_id, int(vals["epoch"]), time_ms(row[0]), vals)
+                )
         return out
 
     def _states(self, s: Any, owners: Mapping[str, Owner]) -> dict[str, Request]:

@@ -229,6 +229,24 @@ def test_iotdb_two_clients_see_each_others_writes(iotdb_single: IoTDBCluster) ->
         b.close()
 
 
+def test_iotdb_lists_more_docs_than_one_thrift_frame_holds(iotdb_single: IoTDBCluster) -> None:
+    """A listing bigger than the client's 16 MB frame limit comes back whole, fetch by fetch."""
+    from companion.store.iotdb_rows import doc_values
+
+    db = fresh_database()
+    store = IoTDBRequestStore(iotdb_single.node_urls, database=db)
+    try:
+        reqs = [make_request(i, n_waypoints=700) for i in range(1000)]
+        doc_bytes = sum(len(str(v)) for r in reqs for v in doc_values(r))
+        assert doc_bytes > 16_384_000  # more than one frame: the case that failed
+        for k in range(0, len(reqs), 100):
+            store.put_many(reqs[k : k + 100])
+        assert {r.r_id for r in store.list()} == {r.r_id for r in reqs}
+    finally:
+        store.drop_database()
+        store.close()
+
+
 def test_request_new_ids_carry_their_creation_time() -> None:
     before = time.time() * 1000
     ids = [Request.new_id() for _ in range(1000)]
