@@ -419,3 +419,48 @@ def test_the_tracker_walks_its_own_states_and_follows_moves(tmp_path: Path) -> N
     assert moved.lambda_f == kept.lambda_f != route[0]
     assert [h.epoch for h in store.history(reqs[0].r_id)] == [0, 2]
     store.close()
+
+
+def test_a_busy_cd_sends_first_choices_on_and_takes_resends(tmp_path: Path) -> None:
+    """A CD whose answers wait too long refuses SDs' first choices (next CD); resends it takes."""
+    import sqlite3
+    import threading
+
+    from companion.cd.coordinator import CoordinatorBusy
+    from companion.store.sqlite import SQLiteRequestStore
+
+    path = tmp_path / "cd.sqlite"
+    store = SQLiteRequestStore(path)
+    cd = Coordinator(
+        c_id="cd0", planner=NeverRoutes(), store=store, clock=VirtualClock(), busy_after_s=0.2
+    )
+    got: dict[str, Any] = {}
+    lock = sqlite3.connect(path, isolation_level=None)
+    lock.execute("BEGIN EXCLUSIVE")  # the store is stuck: answers wait in the writer
+    try:
+        first = threading.Thread(
+            target=lambda: got.update(
+                a=cd.submit(s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62)
+            )
+        )
+        first.start()
+        time.sleep(0.5)
+        with pytest.raises(CoordinatorBusy, match="busy: 1 answers in progress"):
+            cd.submit(s_id="sd1", t_d_s=2.0, lat_deg=39.70, lon_deg=-121.50, attempt=1)
+        resend = threading.Thread(
+            target=lambda: got.update(
+                b=cd.submit(s_id="sd1", t_d_s=2.0, lat_deg=39.70, lon_deg=-121.50, attempt=2)
+            )
+        )
+        resend.start()
+    finally:
+        lock.execute("ROLLBACK")  # the store is back
+        lock.close()
+    first.join(30)
+    resend.join(30)
+    assert {r.r_id for r in store.list()} == {got["a"].r_id, got["b"].r_id}
+    assert cd.stats.busy_refused == 1 and cd.stats.received == 2
+    # Not busy any more: a first choice is taken again.
+    cd.submit(s_id="sd2", t_d_s=3.0, lat_deg=39.72, lon_deg=-121.55, attempt=1)
+    assert cd.stats.busy_refused == 1 and len(store.list()) == 3
+    store.close()
