@@ -204,7 +204,7 @@ class Coordinator:
         attempt: int = 0,
         travel_mode: str = "",
     ) -> SubmitResult:
-        """Create a PENDING request for a detection (or return the one it duplicates).
+        """Route and store a detection's request, then answer (or return the one it duplicates).
 
         ``proposed_r_id`` (the SD outbox's UUID) becomes the rID; on a resend (``attempt > 1``)
         the store is asked first, since another receiver may have stored it without answering.
@@ -268,11 +268,11 @@ class Coordinator:
         # dies first loses nothing: the SD's call fails and it resends to the next CD.
         try:
             out = self.route_one(req)
-            stored = self.store_many([out])
+            answered = self.store_many([out])
         finally:
             with self._lock:
                 self._answering.pop(r_id, None)
-        if not stored:
+        if not answered:
             raise CoordinatorError(
                 f"coordinator {self.c_id} could not store {r_id}; request from {s_id} not taken"
             )
