@@ -266,13 +266,18 @@ class Coordinator:
         # One write a request: routed here, stored with its route (or PENDING with none), then
         # answered. Until the answer the SD's durable outbox holds the detection, so a CD that
         # dies first loses nothing: the SD's call fails and it resends to the next CD.
+        answered: list[Request] = []
         try:
             out = self.route_one(req)
             answered = self.store_many([out])
         finally:
             with self._lock:
                 self._answering.pop(r_id, None)
+                if not answered:  # not taken: the SD still holds it
+                    self._inflight.pop(r_id, None)
         if not answered:
+            # A resend of it here must be taken, not answered as a duplicate of itself.
+            self.dedup.forget(r_id)
             raise CoordinatorError(
                 f"coordinator {self.c_id} could not store {r_id}; request from {s_id} not taken"
             )

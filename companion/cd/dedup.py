@@ -66,6 +66,17 @@ class Deduplicator:
         self._grid.setdefault(cell, []).append(seen)
         self._order.append((cell, seen))
 
+    def forget(self, r_id: str) -> None:
+        """Drop what was recorded for ``r_id`` (a request that was not taken after all)."""
+        with self._lock:
+            for cell, bucket in list(self._grid.items()):
+                bucket[:] = [seen for seen in bucket if seen.r_id != r_id]
+                if not bucket:
+                    del self._grid[cell]
+            self._order = deque((c, seen) for c, seen in self._order if seen.r_id != r_id)
+            for det in [d for d, r in self._by_detection.items() if r == r_id]:
+                del self._by_detection[det]
+
     def check_and_add(
         self, *, r_id: str, t_d_s: float, lat_deg: float, lon_deg: float, detection_id: str = ""
     ) -> str | None:

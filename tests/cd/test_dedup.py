@@ -56,3 +56,20 @@ def test_a_person_merged_once_is_found_again_from_where_they_were_seen() -> None
     # The second drone's view of the second person: 5.5 m from the first, 1 m from itself.
     b2 = destination_deg(*b, bearing_deg=90.0, distance_m=1.0)
     assert d.check_and_add(r_id="c", t_d_s=11.0, lat_deg=b2[0], lon_deg=b2[1]) == "a"
+
+
+def test_a_forgotten_request_is_new_again_and_its_expiry_still_works() -> None:
+    """A request the CD could not store is forgotten: its resend is taken, not merged."""
+    d = Deduplicator(radius_m=5.0, window_s=120.0)
+    assert (
+        d.check_and_add(r_id="a", t_d_s=1000.0, lat_deg=LAT, lon_deg=LON, detection_id="x") is None
+    )
+    assert d.check_and_add(r_id="k", t_d_s=1001.0, lat_deg=LAT + 0.01, lon_deg=LON) is None
+    d.forget("a")
+    assert (
+        d.check_and_add(r_id="a2", t_d_s=1010.0, lat_deg=LAT, lon_deg=LON, detection_id="x") is None
+    )
+    assert d.check_and_add(r_id="b", t_d_s=1020.0, lat_deg=LAT, lon_deg=LON) == "a2"
+    # the others are kept, and expiring past all of them raises nothing
+    assert d.check_and_add(r_id="k2", t_d_s=1030.0, lat_deg=LAT + 0.01, lon_deg=LON) == "k"
+    assert d.check_and_add(r_id="z", t_d_s=5000.0, lat_deg=LAT, lon_deg=LON) is None
