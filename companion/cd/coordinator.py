@@ -63,11 +63,6 @@ class CoordinatorError(AeroResQError):
     """The coordinator cannot take a request (stopped, or the input is unusable)."""
 
 
-class CoordinatorBusy(CoordinatorError):
-    """A first-choice request refused because this CD's answers already take too long:
-    the SD sends it to its next-nearest coordinator at once (nothing was stored)."""
-
-
 class BaseStationNotifier(Protocol):
     """Where requests without a route go (the base station's NoEscapeRoute)."""
 
@@ -93,7 +88,6 @@ class CoordinatorStats:
     walk_updates: int = 0
     store_retries: int = 0
     moved_away: int = 0  # writes refused because the request was moved (this CD was declared lost)
-    busy_refused: int = 0  # first-choice requests sent on to the next CD (busy_after_s)
 
 
 class Coordinator:
@@ -114,10 +108,6 @@ class Coordinator:
     walk_interval_s : tracker update interval ε (clock seconds).
     events : event log for reports.
     mode_of : a request's travel mode from its rID (default: everyone on foot).
-    busy_after_s : refuse an SD's first-choice request (:class:`CoordinatorBusy`) while an
-        answer in progress here has waited longer than this (host seconds), so a hot spot's
-        CD sheds new people to its neighbours; a resend (``attempt > 1``) is always taken,
-        so a request moves one hop at most. ``None``: never refuse.
     """
 
     def __init__(
@@ -136,7 +126,6 @@ class Coordinator:
         walk_interval_s: float = WALK_INTERVAL_S,
         events: EventLog | None = None,
         mode_of: Callable[[str], str] | None = None,
-        busy_after_s: float | None = None,
     ) -> None:
         if route_workers < 1:
             raise ValueError(f"route_workers must be >= 1, got {route_workers}")
@@ -170,8 +159,6 @@ class Coordinator:
         )
         self.walk_lock = self.tracker.walk_lock  # tracker rounds vs reroutes
         self._route_slots = threading.BoundedSemaphore(route_workers)
-        self.busy_after_s = busy_after_s
-        self._answering: dict[str, float] = {}  # rID -> host monotonic start of its answer
         self.pending = IntakeQueue()
         self.active: queue.Queue[Any] = queue.Queue()
         self._inflight: dict[str, Request] = {}  # not yet stored
@@ -221,8 +208,6 @@ class Coordinator:
             # The SD then tries the next CD: a request taken here would only be moved again.
             raise CoordinatorError(f"coordinator {self.c_id} is not taking requests: {reason}")
         r_id = _valid_uuid(proposed_r_id) or Request.new_id()
-        if attempt <= 1:
-            self._refuse_if_busy(st["received"], s_id)
         if proposed_r_id and attempt > 1:
             try:
                 stored = self.store.get(r_id)
@@ -262,7 +247,6 @@ class Coordinator:
         )
         with self._lock:
             self._inflight[r_id] = req
-            self._answering[r_id] = st["received"]
         # One write a request: routed here, stored with its route (or PENDING with none), then
         # answered. Until the answer the SD's durable outbox holds the detection, so a CD that
         # dies first loses nothing: the SD's call fails and it resends to the next CD.
@@ -271,9 +255,8 @@ class Coordinator:
             out = self.route_one(req)
             answered = self.store_many([out])
         finally:
-            with self._lock:
-                self._answering.pop(r_id, None)
-                if not answered:  # not taken: the SD still holds it
+            if not answered:  # not taken: the SD still holds it
+                with self._lock:
                     self._inflight.pop(r_id, None)
         if not answered:
             # A resend of it here must be taken, not answered as a duplicate of itself.
@@ -282,20 +265,6 @@ class Coordinator:
                 f"coordinator {self.c_id} could not store {r_id}; request from {s_id} not taken"
             )
         return SubmitResult(r_id=r_id, duplicate=False)
-
-    def _refuse_if_busy(self, now_mono_s: float, s_id: str) -> None:
-        if self.busy_after_s is None:
-            return
-        with self._lock:
-            oldest = min(self._answering.values(), default=now_mono_s)
-            waiting = len(self._answering)
-        if now_mono_s - oldest > self.busy_after_s:
-            with self._lock:
-                self.stats.busy_refused += 1
-            raise CoordinatorBusy(
-                f"coordinator {self.c_id} is busy: {waiting} answers in progress, the oldest "
-                f"for {now_mono_s - oldest:.1f} s; request from {s_id} not taken (next CD)"
-            )
 
     # ---- route worker ---------------------------------------------------------------------
     def route_one(self, req: Request) -> Request:

@@ -78,9 +78,6 @@ class CdConfig:
     hover_alt_m: float = 60.0
     # the base station uploaded the hover mission over its own link: read back, not re-sent
     hover_preloaded: bool = False
-    # an SD's first choice is sent on to its next CD while an answer here waits longer (s);
-    # None: take everything (the base station, the last resort, does)
-    busy_after_s: float | None = 1.0
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -169,7 +166,6 @@ class CoordinatorProcess:
             walk_interval_s=cfg.walk_interval_s,
             events=self.events,
             mode_of=lambda r_id: request_mode(r_id, car_share=cfg.car_share),
-            busy_after_s=cfg.busy_after_s,
         )
         # New fire versions (UpdatePerimeter) rebuild the planner and reroute ACTIVE requests.
         self.rerouter = Rerouter(self.cd)

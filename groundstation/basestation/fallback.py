@@ -105,7 +105,6 @@ def build_fallback(
             status_file=cfg.status_file,
             fleet_file=cfg.fleet_file,
             heartbeat_interval_s=cfg.heartbeat_interval_s,
-            busy_after_s=None,  # the last resort takes everything
         )
     )
     proc.cd.base_station = _OperatorNotifier(svc, name)

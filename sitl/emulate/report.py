@@ -135,7 +135,6 @@ def build_report(
             "max_active": max((r["active"] for r in rounds[cd]), default=0),
             "received": stats.get("received"),
             "store_retries": stats.get("store_retries"),
-            "busy_refused": stats.get("busy_refused"),  # first choices sent on to the next CD
         }
     lat, late_route_ms = answer_latencies(answers)
     # Final state from the store(s).
