@@ -81,9 +81,10 @@ MODELS: dict[str, ModelSpec] = {
         pt_rebuild="`/work/venv-train/bin/python models/train_thermal.py` (see models/thermal_yolo11n.md)",
         labels={0: "person", 1: "car"},
         imgsz=640,  # native: HIT-UAV frames are 640x512 and its people ~12x19 px
-        # Recall 0.762 at 0.15 against 0.682 at 0.25 on val (models/thermal_yolo11n.md): a missed
-        # person costs more than a false alarm, which the CD's dedup absorbs.
-        conf=0.15,
+        # On val (models/thermal_yolo11n.md) the shipped model finds 0.794 of the people at
+        # precision 0.663 here, more and cleaner than the earlier model at 0.15 (0.762, 0.541);
+        # --conf 0.15 finds 0.850 at precision 0.486 where every false alarm is affordable.
+        conf=0.25,
     ),
 }
 
@@ -229,8 +230,8 @@ def load_detector(
         Network input size (default: the model's own, 640 for person and thermal, 320 for fire, the
         size it was trained at; the fire model does badly at 640, see models/FIRE.md).
     conf
-        Score threshold (default: the model's own, :attr:`ModelSpec.conf`: 0.15 for thermal,
-        0.25 for person and fire).
+        Score threshold (default: the model's own, :attr:`ModelSpec.conf`: 0.25 for thermal,
+        person and fire).
     folder
         Where the weights are (default :func:`models_dir`).
     threads

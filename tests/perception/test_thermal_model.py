@@ -34,7 +34,8 @@ FRAMES = (
     "1_60_70_0_00556.jpg",
     "1_110_90_0_05936.jpg",
 )
-EMPTY = "1_90_80_0_08956.jpg"  # night, 80 deg, no person and no car
+# Every val frame with no box at all (night, 130 m); 6 false people at 0.25 with either model.
+EMPTY = ("1_130_60_0_10056.jpg", "1_130_40_0_10003.jpg", "1_130_40_0_09996.jpg")
 DEFAULT_CONF = MODELS["thermal"].conf
 
 
@@ -81,11 +82,9 @@ def test_detect_cli_thermal_json(
         assert d["keypoints"] is None and d["pose_class"] == POSE_UNSEEN
         x0, y0, x1, y1 = d["box_xyxy"]
         assert 0 <= x0 < x1 <= 640 and 0 <= y0 < y1 <= 512 and d["conf"] >= DEFAULT_CONF
-    # The thermal default is 0.15 (recall first): people scored 0.15-0.25 are reported ...
-    assert any(d["conf"] < 0.25 for d in found), [d["conf"] for d in found]
-    # ... and --conf still overrides it.
-    strict = people("--conf", "0.25")
-    assert strict and all(d["conf"] >= 0.25 for d in strict) and len(strict) < len(found)
+    # --conf overrides the default: recall first (0.15) reports the people scored 0.15-0.25 too.
+    wide = people("--conf", "0.15")
+    assert len(wide) > len(found) and any(d["conf"] < 0.25 for d in wide)
 
 
 def test_finds_most_people_in_val_frames_with_few_false_alarms(
@@ -96,8 +95,11 @@ def test_finds_most_people_in_val_frames_with_few_false_alarms(
     recall, precision = _recall_precision(det, folder, gt)
     assert recall >= RECALL_MIN, recall
     assert precision >= PRECISION_MIN, precision
-    empty = det.detect_image(read_image(folder / EMPTY))
-    assert sum(d.label == "person" for d in empty) <= 1
+    # The val frames with no label at all: warm ground taken for people, at most 2 a frame.
+    false_people = sum(
+        d.label == "person" for name in EMPTY for d in det.detect_image(read_image(folder / name))
+    )
+    assert false_people <= 2 * len(EMPTY), false_people
 
 
 @pytest.mark.slow
@@ -119,15 +121,15 @@ def test_tiles_enlarged_past_the_trained_scale_lose_people(
     assert len(raw.conf) and raw.boxes_xyxy[:, 2].max() <= 640 and raw.boxes_xyxy[:, 3].max() <= 512
 
 
-# Floors at the thermal default (0.15): on these 9 frames the model scores recall 0.70,
-# precision 0.60 (at 0.25: 0.63 / 0.76; whole val at 0.15: 0.762 / 0.541, models/thermal_yolo11n.md).
-RECALL_MIN = 0.66
-PRECISION_MIN = 0.5
+# Floors at the thermal default (0.25): on these 9 frames the model scores recall 0.75,
+# precision 0.74 (at 0.15: 0.82 / 0.51; whole val at 0.25: 0.794 / 0.663, models/thermal_yolo11n.md).
+RECALL_MIN = 0.70
+PRECISION_MIN = 0.65
 
 
-def test_thermal_default_threshold_is_recall_first_and_overridable() -> None:
+def test_thermal_default_threshold_is_the_selected_one_and_overridable() -> None:
     runner("thermal")  # skips when the ONNX is not built
-    assert DEFAULT_CONF == 0.15  # models/thermal_yolo11n.md: recall 0.762 at 0.15, 0.682 at 0.25
-    assert load_detector("thermal").conf == 0.15
+    assert DEFAULT_CONF == 0.25  # models/thermal_yolo11n.md: recall 0.794, precision 0.663 on val
+    assert load_detector("thermal").conf == 0.25
     assert load_detector("thermal", conf=0.3).conf == 0.3
     assert MODELS["fire"].conf == MODELS["person"].conf == 0.25

@@ -80,7 +80,7 @@ def test_average_precision_and_matching() -> None:
     assert tp.tolist() == [False, True]
     ap = average_precision(np.array([0.9, 0.5]), tp, 2)
     assert ap == pytest.approx(0.375, abs=0.005)
-    # score(): recall at the operating threshold (the product default, 0.15) counts only boxes above it.
+    # score(): recall at the operating threshold (the product default, 0.25) counts only boxes above it.
     preds_d = {"0_60_90_0_00001.jpg": [(0, 0.9, [0, 0, 10, 10]), (0, 0.1, [20, 20, 30, 30])]}
     gt_d = {"0_60_90_0_00001.jpg": {0: gt, 1: np.zeros((0, 4))}}
     s = score(preds_d, gt_d, list(gt_d))
