@@ -100,7 +100,6 @@ class IoTDBSessions:
     def open(self) -> Any:
         # deferred: loads iotdb, pandas only when needed
         from iotdb.Session import Session
-        from iotdb.utils.exception import StatementExecutionException
 
         # Redirection off: the client would otherwise pin devices to one DataNode's connection,
         # and keep using it after that node died.
@@ -116,16 +115,7 @@ class IoTDBSessions:
         try:
             if not self._schema_ready:
                 s.execute_non_query_statement(f"CREATE DATABASE IF NOT EXISTS {self.database}")
-            try:
-                s.execute_non_query_statement(f"USE {self.database}")
-            except StatementExecutionException as e:
-                if not self._schema_ready or "Unknown database" not in str(e):
-                    raise
-                # Dropped since this client made it (another client, or a retried drop whose
-                # first try went through): make it again, as a first session does.
-                self._schema_ready = False
-                s.execute_non_query_statement(f"CREATE DATABASE IF NOT EXISTS {self.database}")
-                s.execute_non_query_statement(f"USE {self.database}")
+            s.execute_non_query_statement(f"USE {self.database}")
             if not self._schema_ready:
                 # Once per database: a session that finds the tables sends no DDL.
                 have = {str(r[0]) for r in query(s, "SHOW TABLES")}
