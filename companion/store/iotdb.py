@@ -33,6 +33,7 @@ from companion.store.base import (
     Request,
     RequestStatus,
     StoreError,
+    StoreUnavailable,
     UnknownRequest,
     ZoneChange,
 )
@@ -589,7 +590,12 @@ class IoTDBRequestStore(OwnerLog):
                 if "Unknown database" not in str(e):
                     raise
 
-        self._run(op)
+        try:
+            self._run(op)
+        except StoreUnavailable as e:
+            # The same, met by the reconnecting session's USE before the drop ran.
+            if "Unknown database" not in str(e):
+                raise
         self._db.schema_dropped()
         self._owners.clear()
         self._dev_rows.clear()

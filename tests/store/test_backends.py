@@ -247,6 +247,21 @@ def test_iotdb_lists_more_docs_than_one_thrift_frame_holds(iotdb_single: IoTDBCl
         store.close()
 
 
+def test_iotdb_a_retried_drop_of_a_database_already_gone_ends(iotdb_single: IoTDBCluster) -> None:
+    """A drop whose session reconnects after the database went away (a DataNode died)."""
+    db = fresh_database()
+    a = IoTDBRequestStore(iotdb_single.node_urls, database=db, retry_s=3.0)
+    b = IoTDBRequestStore(iotdb_single.node_urls, database=db)
+    try:
+        a.put(make_request(0))
+        b.drop_database()  # gone under a's open session
+        a._db.drop()  # a's connection lost, as when its DataNode dies
+        a.drop_database()  # reconnects: USE finds no database; the drop is done, not an error
+    finally:
+        a.close()
+        b.close()
+
+
 def test_request_new_ids_carry_their_creation_time() -> None:
     before = time.time() * 1000
     ids = [Request.new_id() for _ in range(1000)]
