@@ -252,15 +252,15 @@ class Coordinator:
         # dies first loses nothing: the SD's call fails and it resends to the next CD.
         answered: list[Request] = []
         try:
-            out = self.route_one(req)
-            answered = self.store_many([out])
+            answered = self.store_many([self.route_one(req)])
         finally:
-            if not answered:  # not taken: the SD still holds it
+            if not answered:
+                # Not taken: the SD still holds it, and its resend here must be taken, not
+                # answered as a duplicate of itself.
                 with self._lock:
                     self._inflight.pop(r_id, None)
+                self.dedup.forget(r_id)
         if not answered:
-            # A resend of it here must be taken, not answered as a duplicate of itself.
-            self.dedup.forget(r_id)
             raise CoordinatorError(
                 f"coordinator {self.c_id} could not store {r_id}; request from {s_id} not taken"
             )
