@@ -43,6 +43,7 @@ from companion.store.base import (
     RequestStore,
     StaleOwner,
     StoreError,
+    StoreUnavailable,
 )
 from missions.clock import Clock
 from missions.errors import AeroResQError
@@ -101,6 +102,8 @@ class Coordinator:
     clock : the fleet clock (request times, tracker interval).
     safe_zones : λ_s, recorded on every request.
     tracker_store : the tracker's own session (defaults to ``store``).
+    check_store : the session resend checks read (defaults to ``store``); its own session
+        keeps a slow read from holding up the writer's batches.
     position_source : where evacuees are (default: the paper's guided walk).
     base_station : told about requests without a route.
     route_workers : route threads (the planner must then be thread-safe).
@@ -119,6 +122,7 @@ class Coordinator:
         clock: Clock,
         safe_zones: Sequence[SafeZone] = (),
         tracker_store: RequestStore | None = None,
+        check_store: RequestStore | None = None,
         position_source: EvacueePositionSource | None = None,
         base_station: BaseStationNotifier | None = None,
         route_workers: int = 1,
@@ -133,6 +137,7 @@ class Coordinator:
         self.planner = planner
         self.store = store
         self.tracker_store = tracker_store if tracker_store is not None else store
+        self.check_store = check_store if check_store is not None else store
         self.clock = clock
         self.safe_zones = list(safe_zones)
         self.position_source: EvacueePositionSource = position_source or GuidedWalk(
@@ -208,9 +213,11 @@ class Coordinator:
             # The SD then tries the next CD: a request taken here would only be moved again.
             raise CoordinatorError(f"coordinator {self.c_id} is not taking requests: {reason}")
         r_id = _valid_uuid(proposed_r_id) or Request.new_id()
-        if proposed_r_id and attempt > 1:
+        # A resend this CD took before is answered from the dedup below; only one it never saw
+        # may have been stored by another receiver, so only that one reads the store.
+        if proposed_r_id and attempt > 1 and self.dedup.request_of(detection_id) is None:
             try:
-                stored = self.store.get(r_id)
+                stored = self._stored(r_id)
             except StoreError as exc:
                 raise CoordinatorError(
                     f"coordinator {self.c_id} cannot check resend {r_id} in the store: {exc}"
@@ -265,6 +272,16 @@ class Coordinator:
                 f"coordinator {self.c_id} could not store {r_id}; request from {s_id} not taken"
             )
         return SubmitResult(r_id=r_id, duplicate=False)
+
+    def _stored(self, r_id: str) -> Request | None:
+        """``r_id`` as stored, read on the check session so the writer's batches never wait
+        behind it; the writer's session (its local view in an outage) where that one is down."""
+        if self.check_store is not self.store:
+            try:
+                return self.check_store.get(r_id)
+            except StoreUnavailable:
+                pass
+        return self.store.get(r_id)
 
     # ---- route worker ---------------------------------------------------------------------
     def route_one(self, req: Request) -> Request:

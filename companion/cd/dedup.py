@@ -77,6 +77,13 @@ class Deduplicator:
             for det in [d for d, r in self._by_detection.items() if r == r_id]:
                 del self._by_detection[det]
 
+    def request_of(self, detection_id: str) -> str | None:
+        """The request a detection was already mapped to here (within the window), or None."""
+        if not detection_id:
+            return None
+        with self._lock:
+            return self._by_detection.get(detection_id)
+
     def check_and_add(
         self, *, r_id: str, t_d_s: float, lat_deg: float, lon_deg: float, detection_id: str = ""
     ) -> str | None:

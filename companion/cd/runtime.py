@@ -81,8 +81,10 @@ class CdConfig:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def open_request_store(uri: str) -> RequestStore:
-    """``companion.store.open_store`` (the backends), with a clear error where it is missing."""
+def open_request_store(uri: str, *, fenced: bool = True) -> RequestStore:
+    """``companion.store.open_store`` (the backends), with a clear error where it is missing.
+
+    ``fenced=False``: a session that only reads (no background fence re-reads on IoTDB)."""
     try:
         # deferred: the backends pull in the IoTDB client; a broken install gets the error below
         from companion.store import open_store
@@ -92,7 +94,7 @@ def open_request_store(uri: str) -> RequestStore:
         ) from exc
     # A CD's own puts reuse a read of its owner log up to 1 s old (IoTDB): one query per
     # second instead of one per batch; a move reaches it at most that much later.
-    store: RequestStore = open_store(uri, iotdb_fence_max_age_s=1.0)
+    store: RequestStore = open_store(uri, iotdb_fence_max_age_s=1.0 if fenced else 0.0)
     return store
 
 
@@ -131,6 +133,7 @@ class CoordinatorProcess:
         safe_zones: Sequence[SafeZone] | None = None,
         store: RequestStore | None = None,
         tracker_store: RequestStore | None = None,
+        check_store: RequestStore | None = None,
     ) -> None:
         self.cfg = cfg
         self.clock = clock or SystemClock(speedup=cfg.speedup, anchor_wall_s=cfg.anchor_wall_s)
@@ -143,8 +146,13 @@ class CoordinatorProcess:
             # Two sessions (writer, tracker), each buffered: a store outage loses nothing.
             store = BufferedStore(open_request_store(cfg.store_uri), clock=self.clock)
             tracker_store = BufferedStore(open_request_store(cfg.store_uri), clock=self.clock)
+            if cfg.store_uri.startswith("iotdb:"):
+                # Resend checks read on a third session: on a loaded cluster one read takes
+                # a second, and on the writer's session every batch behind it would wait.
+                check_store = open_request_store(cfg.store_uri, fenced=False)
         self.store = store
         self.tracker_store = tracker_store if tracker_store is not None else store
+        self.check_store = check_store if check_store is not None else self.store
         self.tls = FleetTLS.load(cfg.certs_dir, cfg.c_id) if cfg.certs_dir else None
         self.bs = (
             GrpcBaseStation(cfg.base_station, c_id=cfg.c_id, tls=self.tls)
@@ -157,6 +165,7 @@ class CoordinatorProcess:
             planner=planner,
             store=self.store,
             tracker_store=self.tracker_store,
+            check_store=self.check_store,
             clock=self.clock,
             safe_zones=safe_zones or (),
             base_station=self.bs,
@@ -476,7 +485,8 @@ class CoordinatorProcess:
         if self.cfg.status_file:
             write_atomic_text(self.cfg.status_file, json.dumps({**self.status(), "stopped": True}))
         self.events.close()
-        for s in {id(self.store): self.store, id(self.tracker_store): self.tracker_store}.values():
+        sessions = [self.store, self.tracker_store, self.check_store]
+        for s in {id(x): x for x in sessions}.values():
             if isinstance(s, BufferedStore):
                 # Writes buffered during an outage get a last chance; what still fails is logged.
                 s.close(drain_s=25.0 * max(1.0, self.cfg.speedup))  # 25 s of wall time

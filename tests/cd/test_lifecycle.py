@@ -419,3 +419,80 @@ def test_the_tracker_walks_its_own_states_and_follows_moves(tmp_path: Path) -> N
     assert moved.lambda_f == kept.lambda_f != route[0]
     assert [h.epoch for h in store.history(reqs[0].r_id)] == [0, 2]
     store.close()
+
+
+def test_a_resend_this_cd_took_is_answered_without_reading_the_store(tmp_path: Path) -> None:
+    """Its dedup knows the detection: no store read (on a loaded cluster one takes a second)."""
+    from companion.store.sqlite import SQLiteRequestStore
+
+    store = SQLiteRequestStore(tmp_path / "cd.sqlite")
+    check = SQLiteRequestStore(tmp_path / "cd.sqlite")
+    cd = Coordinator(
+        c_id="cd0", planner=NeverRoutes(), store=store, check_store=check, clock=VirtualClock()
+    )
+    rid = Request.new_id()
+    first = cd.submit(
+        s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62, detection_id="d1", proposed_r_id=rid
+    )
+    check.close()  # a read on it now raises: the resend below must not need one
+    again = cd.submit(
+        s_id="sd0",
+        t_d_s=1.0,
+        lat_deg=39.76,
+        lon_deg=-121.62,
+        detection_id="d1",
+        proposed_r_id=rid,
+        attempt=3,
+    )
+    assert first.r_id == again.r_id == rid and again.duplicate
+    assert [r.r_id for r in store.list()] == [rid]
+    store.close()
+
+
+def test_a_resend_check_does_not_wait_behind_the_writers_batch(tmp_path: Path) -> None:
+    """A resend another CD stored is found on the check session while the writer is busy."""
+    import threading
+
+    from companion.store.buffered import BufferedStore
+    from companion.store.sqlite import SQLiteRequestStore
+
+    path = tmp_path / "fleet.sqlite"
+    other = Coordinator(
+        c_id="cd1", planner=NeverRoutes(), store=SQLiteRequestStore(path), clock=VirtualClock()
+    )
+    rid = Request.new_id()
+    other.submit(
+        s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62, detection_id="d1", proposed_r_id=rid
+    )
+    writer = BufferedStore(SQLiteRequestStore(path), clock=VirtualClock())
+    cd = Coordinator(
+        c_id="cd0",
+        planner=NeverRoutes(),
+        store=writer,
+        check_store=SQLiteRequestStore(path),
+        clock=VirtualClock(),
+    )
+    got: list[Any] = []
+
+    def resend() -> None:
+        got.append(
+            cd.submit(
+                s_id="sd0",
+                t_d_s=1.0,
+                lat_deg=39.76,
+                lon_deg=-121.62,
+                detection_id="d1",
+                proposed_r_id=rid,
+                attempt=2,
+            )
+        )
+
+    with writer._lock:  # a batch in flight on the writer's session
+        t = threading.Thread(target=resend, daemon=True)
+        t.start()
+        t.join(10.0)
+        answered_while_busy = bool(got)
+    t.join(10.0)
+    assert answered_while_busy, "the resend check waited for the writer's session"
+    assert got[0].r_id == rid and got[0].duplicate
+    assert cd.stats.stored == 0 and cd.stats.duplicates == 1
