@@ -23,6 +23,7 @@ from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import (
     FleetTLS,
     abort_invalid,
+    abort_not_taken,
     abort_status,
     make_channel,
     merged_loads,
@@ -174,7 +175,8 @@ class CoordinatorService(pbg.CoordinatorServicer):
                 travel_mode=request.travel_mode,
             )
         except CoordinatorError as exc:
-            abort_status(context, grpc.StatusCode.UNAVAILABLE, str(exc))
+            # submit raises only before anything is stored (or after undoing its dedup entry)
+            abort_not_taken(context, str(exc))
         return pb.SubmitRequestReply(r_id=res.r_id, duplicate=res.duplicate, c_id_e=self.cd.c_id)
 
     def Heartbeat(

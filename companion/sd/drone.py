@@ -43,7 +43,13 @@ from missions.perimeter import Perimeter
 from missions.proto import aeroresq_pb2 as pb
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.convert import item_from_pb
-from missions.proto.rpc import FleetTLS, abort_invalid, make_channel, require_text
+from missions.proto.rpc import (
+    FleetTLS,
+    abort_invalid,
+    certainly_not_taken,
+    make_channel,
+    require_text,
+)
 
 log = logging.getLogger(__name__)
 
@@ -272,8 +278,11 @@ class ServiceDrone:
             if self._bs is not None:
                 receivers.append(("base-station", self._bs))
             errors = []
+            maybe_taken = False  # whether the receiver before may have stored it unanswered
             for i, (name, stub) in enumerate(receivers):
-                if i > 0:  # the one before may have stored it without answering
+                if i > 0 and maybe_taken:
+                    # A resend (attempt > 1) is checked against the store by its receiver;
+                    # after a sure refusal the next one takes it as new, with no store read.
                     msg.attempt = attempt = self.outbox.begin_attempt(entry.detection_id)
                 stamp(msg.stamps, "sent")
                 try:
@@ -282,6 +291,7 @@ class ServiceDrone:
                     )
                 except grpc.RpcError as exc:
                     log.warning("%s: %s did not take the request: %s", self.sd_id, name, exc.code())
+                    maybe_taken = not certainly_not_taken(exc)
                     self.stats.submit_failures += 1
                     errors.append(f"{name}: {exc.code()}")
                     continue

@@ -157,6 +157,31 @@ def retry_after_s(exc: grpc.RpcError) -> float | None:
     return DEFAULT_RETRY_S if hint is None else hint
 
 
+# Trailing metadata of a refusal whose handler stored nothing (the CD said "not taken").
+NOT_TAKEN_KEY = "aeroresq-not-taken"
+
+
+def abort_not_taken(context: grpc.ServicerContext, message: str) -> NoReturn:
+    """Refuse a call with UNAVAILABLE, telling the client that nothing of it was kept."""
+    context.set_trailing_metadata(((NOT_TAKEN_KEY, "1"),))
+    abort_status(context, grpc.StatusCode.UNAVAILABLE, message)
+
+
+def certainly_not_taken(exc: grpc.RpcError) -> bool:
+    """True when a failed call surely left nothing at the server, so a resend elsewhere need
+    not be checked against it: the server said so (:func:`abort_not_taken`), shed the call
+    before it ran (``RESOURCE_EXHAUSTED``), or no connection was ever made. A timeout or a
+    connection lost mid-call is not certain: the server may have acted on it."""
+    code = getattr(exc, "code", lambda: None)()
+    if code is grpc.StatusCode.RESOURCE_EXHAUSTED:
+        return True
+    for key, _ in getattr(exc, "trailing_metadata", lambda: None)() or ():
+        if key == NOT_TAKEN_KEY:
+            return True
+    details = getattr(exc, "details", lambda: None)() or ""
+    return code is grpc.StatusCode.UNAVAILABLE and "failed to connect" in details.lower()
+
+
 def peer_caller(context: grpc.ServicerContext) -> Caller | None:
     """The caller named by its verified client certificate; None on a plaintext connection."""
     auth = context.auth_context()

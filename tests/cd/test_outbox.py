@@ -23,6 +23,7 @@ from companion.escape import SafeZone
 from companion.sd.drone import CoordinatorPeer
 from companion.sd.outbox import Outbox, OutboxError, backoff_s
 from companion.store import open_store
+from companion.store.sqlite import SQLiteRequestStore
 from missions.clock import VirtualClock
 from missions.proto import aeroresq_pb2_grpc as pbg
 from missions.proto.rpc import bind, make_server
@@ -129,3 +130,83 @@ def test_unanswered_detection_is_kept_then_resent_exactly_once_after_a_restart(
         cd.stop()
         server.stop(grace=0.5)
         store.close()
+
+
+class _CountingStore(SQLiteRequestStore):
+    """A real SQLite store that counts the reads a resend check makes."""
+
+    gets = 0
+
+    def get(self, r_id: str) -> Any:
+        type(self).gets += 1
+        return super().get(r_id)
+
+
+def test_a_sure_refusal_sends_the_request_on_as_new_and_an_unanswered_one_as_a_resend(
+    planner_and_zones: tuple[Any, list[SafeZone]], tmp_path: Path
+) -> None:
+    """Only a receiver that may have stored it makes the next one read the store first."""
+    import threading
+
+    from companion.store.buffered import BufferedStore
+
+    planner, zones = planner_and_zones
+    clock = VirtualClock()
+    db = tmp_path / "fleet.sqlite"
+
+    def serve(c_id: str, **kw: Any) -> tuple[Coordinator, Any, str]:
+        store = kw.pop("store", None) or SQLiteRequestStore(db)
+        cd = Coordinator(
+            c_id=c_id, planner=planner, store=store, clock=clock, safe_zones=zones, **kw
+        )
+        server = make_server(max_workers=4)
+        pbg.add_CoordinatorServicer_to_server(CoordinatorService(cd), server)
+        target = f"127.0.0.1:{bind(server, '127.0.0.1:0')}"
+        server.start()
+        return cd, server, target
+
+    refusing, s1, t_refusing = serve("cdR")
+    refusing.refuse_reason = lambda: "the fleet declared it lost"
+    busy_writer = BufferedStore(SQLiteRequestStore(db), clock=clock)
+    _stuck, s2, t_stuck = serve("cdS", store=busy_writer)
+    live, s3, t_live = serve("cd0", check_store=_CountingStore(db))
+    try:
+        # Refused for sure, then nobody listening: cd0 takes it as new, with no store read.
+        sd = make_sd(
+            Outbox(path=tmp_path / "a.outbox", sd_id="sd0", clock=clock),
+            [
+                CoordinatorPeer("cdR", t_refusing, *PERSON),
+                CoordinatorPeer("cdX", dead_target(), PERSON[0] + 0.01, PERSON[1]),
+                CoordinatorPeer("cd0", t_live, PERSON[0] + 0.02, PERSON[1]),
+            ],
+            clock,
+        )
+        e = sd.outbox.add(
+            t_d_s=1000.0, lat_deg=PERSON[0], lon_deg=PERSON[1], conf=0.9, detector="x"
+        )
+        assert sd.flush_outbox() == 1 and sd.stats.submit_failures == 2
+        assert _CountingStore.gets == 0 and live.stats.stored == 1
+        assert [r.r_id for r in live.store.list()] == [e.r_id]
+        sd.close()
+        # A receiver that never answers (its store write hangs): it may have stored it, so
+        # cd0 checks the store before taking it.
+        sd = make_sd(
+            Outbox(path=tmp_path / "b.outbox", sd_id="sd1", clock=clock),
+            [
+                CoordinatorPeer("cdS", t_stuck, *PERSON),
+                CoordinatorPeer("cd0", t_live, PERSON[0] + 0.02, PERSON[1]),
+            ],
+            clock,
+        )
+        e2 = sd.outbox.add(
+            t_d_s=1001.0, lat_deg=PERSON[0] - 0.003, lon_deg=PERSON[1], conf=0.9, detector="x"
+        )
+        with busy_writer._lock:  # cdS's write waits behind this until the SD has given up
+            assert sd.flush_outbox() == 1
+        assert _CountingStore.gets == 1 and live.stats.stored == 2
+        assert live.store.get(e2.r_id) is not None
+        sd.close()
+    finally:
+        for server in (s1, s2, s3):
+            server.stop(grace=0.5)
+        threading.Event().wait(0.5)  # cdS's handler finishes its write after the lock
