@@ -217,7 +217,7 @@ class Coordinator:
         # may have been stored by another receiver, so only that one reads the store.
         if proposed_r_id and attempt > 1 and self.dedup.request_of(detection_id) is None:
             try:
-                stored = self._stored(r_id)
+                stored = self._stored([r_id]).get(r_id)
             except StoreError as exc:
                 raise CoordinatorError(
                     f"coordinator {self.c_id} cannot check resend {r_id} in the store: {exc}"
@@ -273,15 +273,16 @@ class Coordinator:
             )
         return SubmitResult(r_id=r_id, duplicate=False)
 
-    def _stored(self, r_id: str) -> Request | None:
-        """``r_id`` as stored, read on the check session so the writer's batches never wait
-        behind it; the writer's session (its local view in an outage) where that one is down."""
+    def _stored(self, r_ids: Sequence[str]) -> dict[str, Request]:
+        """``r_ids`` as stored, read on the check session so the writer's batches never wait
+        behind the reads; the writer's session (its local view in an outage) where that one
+        is down."""
         if self.check_store is not self.store:
             try:
-                return self.check_store.get(r_id)
+                return self.check_store.get_many(r_ids)
             except StoreUnavailable:
                 pass
-        return self.store.get(r_id)
+        return self.store.get_many(r_ids)
 
     # ---- route worker ---------------------------------------------------------------------
     def route_one(self, req: Request) -> Request:
@@ -476,8 +477,11 @@ class Coordinator:
     def take_over(self, r_ids: Sequence[str], *, epoch: int) -> tuple[list[str], list[str]]:
         """Become cID_p of ``r_ids`` (recovery after a lost CD); returns (accepted, unknown)."""
         accepted, unknown = [], []
+        # One bounded read for them all, off the writer's session: read one by one there, a
+        # few hundred took over a minute on a loaded cluster and held up every new answer.
+        found = self._stored(r_ids)
         for r_id in r_ids:
-            req = self.store.get(r_id)
+            req = found.get(r_id)
             if req is None:
                 unknown.append(r_id)
                 continue

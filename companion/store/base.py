@@ -220,6 +220,11 @@ class RequestStore(Protocol):
 
     def get(self, r_id: str) -> Request | None: ...
 
+    def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
+        """The current state of each known rID of ``r_ids`` (unknown ones left out), read in
+        a few bounded queries rather than one per request (a failover's take-over)."""
+        ...
+
     def list(
         self, *, c_id_p: str | None = None, statuses: Sequence[RequestStatus] | None = None
     ) -> list[Request]:

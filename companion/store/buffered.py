@@ -275,6 +275,18 @@ class BufferedStore:
                     return req
             return self._local.get(r_id)
 
+    def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
+        with self._lock:
+            if self.flush() == 0:
+                try:
+                    found = self.inner.get_many(r_ids)
+                except StoreUnavailable:
+                    pass
+                else:
+                    self._local.load(list(found.values()))
+                    return found
+            return self._local.get_many(r_ids)
+
     def list(
         self, *, c_id_p: str | None = None, statuses: Sequence[RequestStatus] | None = None
     ) -> list[Request]:

@@ -497,6 +497,19 @@ class IoTDBRequestStore(OwnerLog):
     def get(self, r_id: str) -> Request | None:
         return self._run(lambda s: self._states(s, self._owners_of(s, [r_id])).get(r_id))
 
+    def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
+        wanted = sorted(set(r_ids))
+        out: dict[str, Request] = {}
+        for i in range(0, len(wanted), DATA_ROWS_PER_QUERY):
+            chunk = wanted[i : i + DATA_ROWS_PER_QUERY]  # bounded IN lists and result frames
+
+            def op(s: Any, c: list[str] = chunk) -> dict[str, Request]:
+                return self._states(s, self._owners_of(s, c))
+
+            states = self._run(op)
+            out.update((r, states[r]) for r in chunk if r in states)
+        return out
+
     def list(
         self, *, c_id_p: str | None = None, statuses: Sequence[RequestStatus] | None = None
     ) -> list[Request]:

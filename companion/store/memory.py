@@ -141,6 +141,10 @@ class MemoryRequestStore:
             req = self._requests.get(r_id)
             return req.copy() if req else None
 
+    def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
+        with self._lock:
+            return {r: self._requests[r].copy() for r in r_ids if r in self._requests}
+
     def list(
         self, *, c_id_p: str | None = None, statuses: Sequence[RequestStatus] | None = None
     ) -> list[Request]:

@@ -120,6 +120,7 @@ def _request(row: sqlite3.Row) -> Request:
 # Columns added after the first schema: a file written before them gets them on open (NULL in
 # its old rows, which read back as "not recorded").
 _ADDED_COLUMNS = (("travel_mode", "TEXT"),)
+GET_MANY_CHUNK = 500  # rIDs per query (under SQLite's 999 bound variables)
 
 
 def _add_missing_columns(db: sqlite3.Connection) -> None:
@@ -292,6 +293,19 @@ class SQLiteRequestStore:
     def get(self, r_id: str) -> Request | None:
         rows = self._query(f"SELECT {', '.join(COLUMNS)} FROM requests WHERE r_id = ?", (r_id,))
         return _request(rows[0]) if rows else None
+
+    def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
+        wanted = sorted(set(r_ids))
+        out: dict[str, Request] = {}
+        for i in range(0, len(wanted), GET_MANY_CHUNK):
+            chunk = wanted[i : i + GET_MANY_CHUNK]
+            rows = self._query(
+                f"SELECT {', '.join(COLUMNS)} FROM requests "
+                f"WHERE r_id IN ({', '.join('?' * len(chunk))})",
+                tuple(chunk),
+            )
+            out.update((req.r_id, req) for req in map(_request, rows))
+        return out
 
     def list(
         self, *, c_id_p: str | None = None, statuses: Sequence[RequestStatus] | None = None

@@ -496,3 +496,48 @@ def test_a_resend_check_does_not_wait_behind_the_writers_batch(tmp_path: Path) -
     assert answered_while_busy, "the resend check waited for the writer's session"
     assert got[0].r_id == rid and got[0].duplicate
     assert cd.stats.stored == 0 and cd.stats.duplicates == 1
+
+
+def test_a_take_over_reads_off_the_writers_session_in_one_batch(tmp_path: Path) -> None:
+    """A survivor takes a lost CD's requests while its own writer is busy, in bounded reads."""
+    import threading
+
+    from companion.store.buffered import BufferedStore
+    from companion.store.sqlite import SQLiteRequestStore
+
+    path = tmp_path / "fleet.sqlite"
+    lost = Coordinator(
+        c_id="cd1", planner=NeverRoutes(), store=SQLiteRequestStore(path), clock=VirtualClock()
+    )
+    r_ids = [
+        lost.submit(s_id="sd0", t_d_s=1.0 + i, lat_deg=39.70 + 1e-3 * i, lon_deg=-121.6).r_id
+        for i in range(30)
+    ]
+    SQLiteRequestStore(path).reassign_many({"cd0": r_ids}, epoch=1, from_c_id_p="cd1")
+
+    class Reads(SQLiteRequestStore):
+        calls = 0
+
+        def get_many(self, ids: Any) -> Any:
+            type(self).calls += 1
+            return super().get_many(ids)
+
+    writer = BufferedStore(SQLiteRequestStore(path), clock=VirtualClock())
+    heir = Coordinator(
+        c_id="cd0",
+        planner=NeverRoutes(),
+        store=writer,
+        check_store=Reads(path),
+        clock=VirtualClock(),
+    )
+    got: list[Any] = []
+    with writer._lock:  # a batch in flight on the heir's writer session
+        t = threading.Thread(target=lambda: got.append(heir.take_over(r_ids, epoch=1)))
+        t.start()
+        t.join(10.0)
+        done_while_busy = bool(got)
+    t.join(10.0)
+    assert done_while_busy, "the take-over waited for the writer's session"
+    accepted, unknown = got[0]
+    assert sorted(accepted) == sorted(r_ids) and unknown == [] and Reads.calls == 1
+    assert heir.pending.qsize() == 30  # PENDING (no route at cd1): routed here next

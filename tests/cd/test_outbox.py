@@ -137,9 +137,9 @@ class _CountingStore(SQLiteRequestStore):
 
     gets = 0
 
-    def get(self, r_id: str) -> Any:
+    def get_many(self, r_ids: Any) -> Any:
         type(self).gets += 1
-        return super().get(r_id)
+        return super().get_many(r_ids)
 
 
 def test_a_sure_refusal_sends_the_request_on_as_new_and_an_unanswered_one_as_a_resend(

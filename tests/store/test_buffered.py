@@ -73,6 +73,8 @@ def test_sqlite_outage_buffers_in_order_and_loses_nothing(tmp_path: Path) -> Non
         assert {r.r_id for r in store.list()} == {r.r_id for r in before + during}
         got = store.get(r0.r_id)
         assert got is not None and (got.c_id_p, got.epoch, got.ind) == ("cd-7", 3, 2)
+        many = store.get_many([r0.r_id, during[2].r_id])
+        assert set(many) == {r0.r_id, during[2].r_id} and many[r0.r_id] == got
         assert [r.r_id for r in store.list(c_id_p="cd-7")] == [r0.r_id]
         # A stale write the local view can judge is refused at once, not queued.
         with pytest.raises(StaleOwner):

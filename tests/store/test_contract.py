@@ -487,3 +487,27 @@ def test_put_many_is_checked_whole_before_anything_is_written(store: RequestStor
     got = store.get(reqs[1].r_id)
     assert got == rerouted
     assert [o.r_id for o in store.owned(c_id_p="cd-2")] == [reqs[0].r_id]
+
+
+def test_get_many_reads_what_get_reads_for_many_at_once(store: RequestStore) -> None:
+    """A take-over's read: current states (moves and updates included), unknown ones left out."""
+    reqs = [make_request(300 + i, status=RequestStatus.ACTIVE) for i in range(250)]
+    store.put_many(reqs)
+    store.update_progress(
+        reqs[3].r_id,
+        lambda_f=reqs[3].lambda_esc[1],
+        t_f_s=T0 + 310,
+        ind=1,
+        status=RequestStatus.ACTIVE,
+        epoch=0,
+    )
+    store.reassign_many({"cd-9": [reqs[7].r_id]}, epoch=4, from_c_id_p="cd-1")
+    missing = Request.new_id()
+    wanted = [r.r_id for r in reqs[::-1]] + [missing, reqs[0].r_id]  # more than one query's worth
+    got = store.get_many(wanted)
+    assert set(got) == {r.r_id for r in reqs}
+    for r_id in (reqs[0].r_id, reqs[3].r_id, reqs[7].r_id, reqs[249].r_id):
+        one = store.get(r_id)
+        assert one is not None and got[r_id] == one
+    assert (got[reqs[3].r_id].ind, got[reqs[7].r_id].c_id_p) == (1, "cd-9")
+    assert store.get_many([]) == {} and store.get_many([missing]) == {}
