@@ -247,6 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--limit", type=int, default=None)
     ap.add_argument("--every", type=int, default=1, help="score every K-th frame (by name)")
     ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--imgsz", type=int, default=None, help="network input (default: 640, native)")
     ap.add_argument("--out", type=Path, default=REPO / "models" / "thermal_metrics.json")
     ap.add_argument(
         "--plot", default=str(REPO / "models" / "thermal_val.png"), help="PNG path ('' for none)"
@@ -258,7 +259,9 @@ def main(argv: list[str] | None = None) -> int:
         raise SystemExit(f"no {args.split} images under {args.data}")
     names = sorted(gt)[:: args.every][: args.limit] if args.limit else sorted(gt)[:: args.every]
     gt = {n: gt[n] for n in names}
-    base = load_detector("thermal", conf=SCORE_CONF, folder=args.models_dir, threads=args.threads)
+    base = load_detector(
+        "thermal", conf=SCORE_CONF, folder=args.models_dir, threads=args.threads, imgsz=args.imgsz
+    )
     results: dict[str, Any] = {}
     timing: dict[str, Any] = {}
     for mode in args.modes.split(","):
