@@ -263,19 +263,10 @@ class BufferedStore:
         )
 
     def get(self, r_id: str) -> Request | None:
-        with self._lock:
-            if self.flush() == 0:
-                try:
-                    req = self.inner.get(r_id)
-                except StoreUnavailable:
-                    pass
-                else:
-                    if req is not None:
-                        self._local.load([req])
-                    return req
-            return self._local.get(r_id)
+        return self.get_many([r_id]).get(r_id)
 
     def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
+        """Read through (and remember what was read), or the local view in an outage."""
         with self._lock:
             if self.flush() == 0:
                 try:

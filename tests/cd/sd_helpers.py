@@ -5,13 +5,18 @@ from __future__ import annotations
 import socket
 from collections.abc import Sequence
 from pathlib import Path
+from typing import Any
 
+from companion.cd.coordinator import Coordinator
+from companion.cd.service import CoordinatorService
 from companion.mavlink.flight import Telemetry
 from companion.sd.drone import CoordinatorPeer, ServiceDrone
 from companion.sd.labelled import LabelledFrames, LabelReplayDetector, load_labelled_folder
 from companion.sd.outbox import Outbox
 from missions.clock import VirtualClock
 from missions.items import MissionItem
+from missions.proto import aeroresq_pb2_grpc as pbg
+from missions.proto.rpc import bind, make_server
 
 REPO = Path(__file__).resolve().parents[2]
 IMAGES = REPO / "sitl/emulate/images"
@@ -61,3 +66,12 @@ def make_sd(
         outbox=outbox,
         base_station=base_station,
     )
+
+
+def serve_cd(cd: Coordinator, *, workers: int = 2) -> tuple[Any, str]:
+    """``cd`` behind a started gRPC server on loopback: (server, target)."""
+    server = make_server(max_workers=workers)
+    pbg.add_CoordinatorServicer_to_server(CoordinatorService(cd), server)
+    target = f"127.0.0.1:{bind(server, '127.0.0.1:0')}"
+    server.start()
+    return server, target

@@ -449,9 +449,23 @@ def test_a_resend_this_cd_took_is_answered_without_reading_the_store(tmp_path: P
     store.close()
 
 
+def _while_the_writer_is_busy(writer: Any, call: Any) -> Any:
+    """``call()``'s result, which must come while a batch holds the writer's session."""
+    import threading
+
+    got: list[Any] = []
+    with writer._lock:  # a batch in flight on the writer's session
+        t = threading.Thread(target=lambda: got.append(call()), daemon=True)
+        t.start()
+        t.join(10.0)
+        finished_while_busy = bool(got)
+    t.join(10.0)
+    assert finished_while_busy, "it waited for the writer's session"
+    return got[0]
+
+
 def test_a_resend_check_does_not_wait_behind_the_writers_batch(tmp_path: Path) -> None:
     """A resend another CD stored is found on the check session while the writer is busy."""
-    import threading
 
     from companion.store.buffered import BufferedStore
     from companion.store.sqlite import SQLiteRequestStore
@@ -472,35 +486,24 @@ def test_a_resend_check_does_not_wait_behind_the_writers_batch(tmp_path: Path) -
         check_store=SQLiteRequestStore(path),
         clock=VirtualClock(),
     )
-    got: list[Any] = []
-
-    def resend() -> None:
-        got.append(
-            cd.submit(
-                s_id="sd0",
-                t_d_s=1.0,
-                lat_deg=39.76,
-                lon_deg=-121.62,
-                detection_id="d1",
-                proposed_r_id=rid,
-                attempt=2,
-            )
-        )
-
-    with writer._lock:  # a batch in flight on the writer's session
-        t = threading.Thread(target=resend, daemon=True)
-        t.start()
-        t.join(10.0)
-        answered_while_busy = bool(got)
-    t.join(10.0)
-    assert answered_while_busy, "the resend check waited for the writer's session"
-    assert got[0].r_id == rid and got[0].duplicate
+    res = _while_the_writer_is_busy(
+        writer,
+        lambda: cd.submit(
+            s_id="sd0",
+            t_d_s=1.0,
+            lat_deg=39.76,
+            lon_deg=-121.62,
+            detection_id="d1",
+            proposed_r_id=rid,
+            attempt=2,
+        ),
+    )
+    assert res.r_id == rid and res.duplicate
     assert cd.stats.stored == 0 and cd.stats.duplicates == 1
 
 
 def test_a_take_over_reads_off_the_writers_session_in_one_batch(tmp_path: Path) -> None:
     """A survivor takes a lost CD's requests while its own writer is busy, in bounded reads."""
-    import threading
 
     from companion.store.buffered import BufferedStore
     from companion.store.sqlite import SQLiteRequestStore
@@ -530,14 +533,6 @@ def test_a_take_over_reads_off_the_writers_session_in_one_batch(tmp_path: Path) 
         check_store=Reads(path),
         clock=VirtualClock(),
     )
-    got: list[Any] = []
-    with writer._lock:  # a batch in flight on the heir's writer session
-        t = threading.Thread(target=lambda: got.append(heir.take_over(r_ids, epoch=1)))
-        t.start()
-        t.join(10.0)
-        done_while_busy = bool(got)
-    t.join(10.0)
-    assert done_while_busy, "the take-over waited for the writer's session"
-    accepted, unknown = got[0]
+    accepted, unknown = _while_the_writer_is_busy(writer, lambda: heir.take_over(r_ids, epoch=1))
     assert sorted(accepted) == sorted(r_ids) and unknown == [] and Reads.calls == 1
     assert heir.pending.qsize() == 30  # PENDING (no route at cd1): routed here next

@@ -15,18 +15,15 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from sd_helpers import PERSON, dead_target, make_sd
+from sd_helpers import PERSON, dead_target, make_sd, serve_cd
 
 from companion.cd.coordinator import Coordinator
-from companion.cd.service import CoordinatorService
 from companion.escape import SafeZone
 from companion.sd.drone import CoordinatorPeer
 from companion.sd.outbox import Outbox, OutboxError, backoff_s
 from companion.store import open_store
 from companion.store.sqlite import SQLiteRequestStore
 from missions.clock import VirtualClock
-from missions.proto import aeroresq_pb2_grpc as pbg
-from missions.proto.rpc import bind, make_server
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -73,10 +70,7 @@ def test_unanswered_detection_is_kept_then_resent_exactly_once_after_a_restart(
     path = tmp_path / "sd0.outbox.sqlite"
     store = open_store(f"sqlite:{tmp_path / 'cd.sqlite'}")
     cd = Coordinator(c_id="cd0", planner=planner, store=store, clock=clock, safe_zones=zones)
-    server = make_server(max_workers=2)
-    pbg.add_CoordinatorServicer_to_server(CoordinatorService(cd), server)
-    live = f"127.0.0.1:{bind(server, '127.0.0.1:0')}"
-    server.start()
+    server, live = serve_cd(cd)
     cd.start(tracker=False)
     try:
         # 1. No CD answers: the detections stay in the outbox with a backoff.
@@ -159,10 +153,7 @@ def test_a_sure_refusal_sends_the_request_on_as_new_and_an_unanswered_one_as_a_r
         cd = Coordinator(
             c_id=c_id, planner=planner, store=store, clock=clock, safe_zones=zones, **kw
         )
-        server = make_server(max_workers=4)
-        pbg.add_CoordinatorServicer_to_server(CoordinatorService(cd), server)
-        target = f"127.0.0.1:{bind(server, '127.0.0.1:0')}"
-        server.start()
+        server, target = serve_cd(cd, workers=4)
         return cd, server, target
 
     refusing, s1, t_refusing = serve("cdR")
