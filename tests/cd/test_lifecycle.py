@@ -421,6 +421,19 @@ def test_the_tracker_walks_its_own_states_and_follows_moves(tmp_path: Path) -> N
     store.close()
 
 
+def _sighting_d1(cd: Coordinator, r_id: str, *, attempt: int = 1) -> Any:
+    """sd0's detection d1 of one person, proposed as ``r_id``: first send or a resend."""
+    return cd.submit(
+        s_id="sd0",
+        t_d_s=1.0,
+        lat_deg=39.76,
+        lon_deg=-121.62,
+        detection_id="d1",
+        proposed_r_id=r_id,
+        attempt=attempt,
+    )
+
+
 def test_a_resend_this_cd_took_is_answered_without_reading_the_store(tmp_path: Path) -> None:
     """Its dedup knows the detection: no store read (on a loaded cluster one takes a second)."""
     from companion.store.sqlite import SQLiteRequestStore
@@ -431,22 +444,28 @@ def test_a_resend_this_cd_took_is_answered_without_reading_the_store(tmp_path: P
         c_id="cd0", planner=NeverRoutes(), store=store, check_store=check, clock=VirtualClock()
     )
     rid = Request.new_id()
-    first = cd.submit(
-        s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62, detection_id="d1", proposed_r_id=rid
-    )
+    first = _sighting_d1(cd, rid)
     check.close()  # a read on it now raises: the resend below must not need one
-    again = cd.submit(
-        s_id="sd0",
-        t_d_s=1.0,
-        lat_deg=39.76,
-        lon_deg=-121.62,
-        detection_id="d1",
-        proposed_r_id=rid,
-        attempt=3,
-    )
+    again = _sighting_d1(cd, rid, attempt=3)
     assert first.r_id == again.r_id == rid and again.duplicate
     assert [r.r_id for r in store.list()] == [rid]
     store.close()
+
+
+def _cd_with_its_own_writer(path: Path, *, check_store: Any) -> tuple[Coordinator, Any]:
+    """cd0 on the fleet's SQLite file: a buffered writer session and its own check session."""
+    from companion.store.buffered import BufferedStore
+    from companion.store.sqlite import SQLiteRequestStore
+
+    writer = BufferedStore(SQLiteRequestStore(path), clock=VirtualClock())
+    cd = Coordinator(
+        c_id="cd0",
+        planner=NeverRoutes(),
+        store=writer,
+        check_store=check_store,
+        clock=VirtualClock(),
+    )
+    return cd, writer
 
 
 def _while_the_writer_is_busy(writer: Any, call: Any) -> Any:
@@ -467,7 +486,6 @@ def _while_the_writer_is_busy(writer: Any, call: Any) -> Any:
 def test_a_resend_check_does_not_wait_behind_the_writers_batch(tmp_path: Path) -> None:
     """A resend another CD stored is found on the check session while the writer is busy."""
 
-    from companion.store.buffered import BufferedStore
     from companion.store.sqlite import SQLiteRequestStore
 
     path = tmp_path / "fleet.sqlite"
@@ -475,29 +493,9 @@ def test_a_resend_check_does_not_wait_behind_the_writers_batch(tmp_path: Path) -
         c_id="cd1", planner=NeverRoutes(), store=SQLiteRequestStore(path), clock=VirtualClock()
     )
     rid = Request.new_id()
-    other.submit(
-        s_id="sd0", t_d_s=1.0, lat_deg=39.76, lon_deg=-121.62, detection_id="d1", proposed_r_id=rid
-    )
-    writer = BufferedStore(SQLiteRequestStore(path), clock=VirtualClock())
-    cd = Coordinator(
-        c_id="cd0",
-        planner=NeverRoutes(),
-        store=writer,
-        check_store=SQLiteRequestStore(path),
-        clock=VirtualClock(),
-    )
-    res = _while_the_writer_is_busy(
-        writer,
-        lambda: cd.submit(
-            s_id="sd0",
-            t_d_s=1.0,
-            lat_deg=39.76,
-            lon_deg=-121.62,
-            detection_id="d1",
-            proposed_r_id=rid,
-            attempt=2,
-        ),
-    )
+    _sighting_d1(other, rid)
+    cd, writer = _cd_with_its_own_writer(path, check_store=SQLiteRequestStore(path))
+    res = _while_the_writer_is_busy(writer, lambda: _sighting_d1(cd, rid, attempt=2))
     assert res.r_id == rid and res.duplicate
     assert cd.stats.stored == 0 and cd.stats.duplicates == 1
 
@@ -505,7 +503,6 @@ def test_a_resend_check_does_not_wait_behind_the_writers_batch(tmp_path: Path) -
 def test_a_take_over_reads_off_the_writers_session_in_one_batch(tmp_path: Path) -> None:
     """A survivor takes a lost CD's requests while its own writer is busy, in bounded reads."""
 
-    from companion.store.buffered import BufferedStore
     from companion.store.sqlite import SQLiteRequestStore
 
     path = tmp_path / "fleet.sqlite"
@@ -525,14 +522,7 @@ def test_a_take_over_reads_off_the_writers_session_in_one_batch(tmp_path: Path) 
             type(self).calls += 1
             return super().get_many(ids)
 
-    writer = BufferedStore(SQLiteRequestStore(path), clock=VirtualClock())
-    heir = Coordinator(
-        c_id="cd0",
-        planner=NeverRoutes(),
-        store=writer,
-        check_store=Reads(path),
-        clock=VirtualClock(),
-    )
+    heir, writer = _cd_with_its_own_writer(path, check_store=Reads(path))
     accepted, unknown = _while_the_writer_is_busy(writer, lambda: heir.take_over(r_ids, epoch=1))
     assert sorted(accepted) == sorted(r_ids) and unknown == [] and Reads.calls == 1
     assert heir.pending.qsize() == 30  # PENDING (no route at cd1): routed here next
