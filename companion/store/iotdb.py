@@ -495,7 +495,7 @@ class IoTDBRequestStore(OwnerLog):
         )
 
     def get(self, r_id: str) -> Request | None:
-        return self._run(lambda s: self._states(s, self._owners_of(s, [r_id])).get(r_id))
+        return self.get_many([r_id]).get(r_id)
 
     def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
         wanted = sorted(set(r_ids))

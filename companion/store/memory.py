@@ -137,9 +137,7 @@ class MemoryRequestStore:
                 self._requests[req.r_id] = req.copy(c_id_p=cd, epoch=epoch)
 
     def get(self, r_id: str) -> Request | None:
-        with self._lock:
-            req = self._requests.get(r_id)
-            return req.copy() if req else None
+        return self.get_many([r_id]).get(r_id)
 
     def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
         with self._lock:

@@ -291,8 +291,7 @@ class SQLiteRequestStore:
             raise StoreUnavailable(f"SQLite store {self.path}: {e}") from e
 
     def get(self, r_id: str) -> Request | None:
-        rows = self._query(f"SELECT {', '.join(COLUMNS)} FROM requests WHERE r_id = ?", (r_id,))
-        return _request(rows[0]) if rows else None
+        return self.get_many([r_id]).get(r_id)
 
     def get_many(self, r_ids: Sequence[str]) -> dict[str, Request]:
         wanted = sorted(set(r_ids))
